@@ -6,6 +6,8 @@
   a real sim process at real-time speed.
 - ``archive``: messages/s the MCAP writer sustains.
 - ``sim``: simulated seconds per wall second of the onboard sim at unthrottled speed.
+- ``descent``: real-time factor of a full unthrottled descent (``pdi`` scenario to touchdown)
+  with all flight software and the TM/TC services, and the time to build the checkpoint.
 """
 
 from __future__ import annotations
@@ -227,12 +229,57 @@ def bench_sim(seconds: float | None = None) -> Iterator[dict[str, Any]]:
                   sim_seconds=1200.0, wall_s=round(wall, 2), final_sequencer_state=state)
 
 
+def bench_descent(seed: int = 0) -> Iterator[dict[str, Any]]:
+    """Real-time factor of a whole descent: the ``pdi`` scenario in a :class:`Simulation` (every
+    flight-software task, 10 Hz descent TM and housekeeping encoded), unthrottled, from 2 s
+    before PDI to touchdown (mode LANDED); and how long the checkpoint takes to build (the
+    pre-descent sequence flown from S4, braking profile planned)."""
+    from onboard_sim.simulation import Simulation
+
+    n = [0]
+    t0 = time.perf_counter()
+    sim = Simulation("pdi", seed, send_tm=lambda _p: n.__setitem__(0, n[0] + 1))
+    build = time.perf_counter() - t0
+    yield _figure("descent", "pdi_checkpoint_build_s", round(build, 2), "s",
+                  sim_seconds=round(sim.time_ns / 1e9, 1))
+    start_ns = sim.time_ns
+    t0 = time.perf_counter()
+    limit_ns = start_ns + 2000 * 10**9
+    while sim.spacecraft.mode != "LANDED" and sim.time_ns < limit_ns:
+        sim.step_cycles(10)
+    wall = time.perf_counter() - t0
+    sim_s = (sim.time_ns - start_ns) / 1e9
+    td = sim.spacecraft.truth().get("touchdown") or {}
+    yield _figure("descent", "real_time_factor_descent", round(sim_s / wall, 1), "sim s / wall s",
+                  sim_seconds=round(sim_s, 1), wall_s=round(wall, 2), tm_packets=n[0],
+                  landed=sim.spacecraft.mode == "LANDED",
+                  touchdown_v_vertical_mps=td.get("v_vertical_mps"),
+                  miss_m=td.get("miss_m"))
+    # The same descent without the TM/TC services: physics and flight software alone (what a
+    # batch run pays).
+    from onboard_sim.spacecraft import Spacecraft
+
+    sc = Spacecraft("pdi", seed)
+    start_ns = sc.time_ns
+    t0 = time.perf_counter()
+    step = 10 * sc.fsw_period_ns
+    while sc.mode != "LANDED" and sc.time_ns < start_ns + 2000 * 10**9:
+        sc.advance(step)
+    wall = time.perf_counter() - t0
+    sim_s = (sc.time_ns - start_ns) / 1e9
+    yield _figure("descent", "real_time_factor_descent_without_tm", round(sim_s / wall, 1),
+                  "sim s / wall s", sim_seconds=round(sim_s, 1), wall_s=round(wall, 2),
+                  landed=sc.mode == "LANDED")
+
+
 def run(name: str, *, seconds: float | None = None, count: int = 200) -> Iterator[dict[str, Any]]:
     """Run benchmark ``name``."""
     if name == "tm":
         yield from bench_tm(seconds or 10.0)
     elif name == "tc":
         yield from bench_tc(count)
+    elif name == "descent":
+        yield from bench_descent()
     elif name == "sim":
         yield from bench_sim(seconds)
     elif name == "archive":

@@ -62,7 +62,7 @@ EME2000 frame of the simulation. Nothing here imports the onboard flight softwar
 Example::
 
     od = od_from_truth(truth, np.random.default_rng(7))
-    m = plan("doi", od, mass_kg=600.0)
+    m = plan("doi", od, mass_kg=455.0)
     client.send("DV_CONFIGURE", m.to_dv_configure_args())
     client.send("DV_START", m.to_dv_start_args())
 """
@@ -100,9 +100,9 @@ ENGINES: dict[str, tuple[float, float]] = {"MAIN": (460.0, 315.0), "RCT": (8 * 2
 """Engine → (thrust N, Isp s). MAIN: 460 N at 315 s (gnc_reference.md §6). RCT: the eight
 inner-ring 22 N thrusters along +Z at 290 s (onboard_sim.actuators)."""
 
-NOMINAL_MASS_KG: dict[str, float] = {"POI": 696.3, "CRC": 652.3, "DOI": 600.0}
+NOMINAL_MASS_KG: dict[str, float] = {"POI": 528.0, "CRC": 494.6, "DOI": 455.0}
 """Vehicle mass before each burn when none is given, kg: the masses of the ``capture``,
-``parking`` and ``lunar-orbit`` scenarios (600 kg in S3, the rocket equation back through CRC
+``parking`` and ``lunar-orbit`` scenarios (455 kg in S3, the rocket equation back through CRC
 and POI at 315 s)."""
 
 _A_WEIGHT = 100.0  # CRC least squares: semi-major axis error weighs 100× the a·e components
@@ -603,7 +603,7 @@ def plan_doi(od: OdState, *, target_perilune_alt_m: float = 12_600.0,
         perilune_dir_I: (3,) direction (frame I) the targeted perilune must lie along (projected
             on the orbit plane); the burn-centre time is then solved for too. Exclusive with
             ``burn_centre_obt_ns``.
-        mass_kg: Mass at ignition (default 600 kg, the lunar-orbit scenario).
+        mass_kg: Mass at ignition (default 455 kg, the lunar-orbit scenario).
         engine: "MAIN" (460 N, 315 s) or "RCT" (176 N, 290 s); ``thrust_n``/``isp_s`` override.
         gravity: "j2", "point", "grgm1200a" (the truth's field: needed for ±300 m against it)
             or a callable (see the module docstring).
@@ -883,7 +883,7 @@ def plan_poi(od: OdState, *, target_apolune_alt_m: float = 2000e3,
     after the burn is ``target_apolune_alt_m`` (1 m). The perilune stays where it is (a
     retrograde burn at perilune cannot move it); with ``target_perilune_alt_m`` the in-plane
     pitch of the thrust towards the radial is solved as well, which costs cosine loss. Default
-    mass 696.3 kg (the capture scenario). Other arguments as :func:`plan_doi`.
+    mass 528.0 kg (the capture scenario). Other arguments as :func:`plan_doi`.
 
     Returns:
         The manoeuvre; ``apolune_alt_m`` and ``perilune_alt_m`` are the first geometric apolune
@@ -905,7 +905,7 @@ def plan_crc(od: OdState, *, target_alt_m: float = 100e3, burn_centre_obt_ns: in
 
     Δv, pitch and burn-centre time are solved by least squares so the osculating orbit after
     the burn has a = R + target_alt_m (to 1 m) and the smallest eccentricity reachable (exactly
-    0 is not, with a finite burn). Default mass 652.3 kg (the parking scenario). Other arguments
+    0 is not, with a finite burn). Default mass 494.6 kg (the parking scenario). Other arguments
     as :func:`plan_doi`.
 
     Returns:

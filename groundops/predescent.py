@@ -1,9 +1,11 @@
 """The pre-descent uplink plan: every telecommand of the paper's pre-descent sequence, in order.
 
-From the latest orbit-determination state (10 minutes before perilune) the ground computes the
-braking profile (:mod:`groundops.braking`), ties it to the PDI time (the next perilune), and lists
-the telecommands that load it with the OD state, the landing target and the onboard terrain model,
-check out the LLRFs and arm and enter Descent mode. Procedures, tests and the ``pdi`` scenario all
+From the latest orbit-determination state (about 10 minutes before perilune) the ground coasts
+the state to PDI in GRGM1200A (PDI :data:`PDI_BEFORE_PERILUNE_S` before the next perilune),
+computes the fuel-optimal braking profile for it (:mod:`groundops.braking`), and lists the
+telecommands that load it with the OD state, the landing target and the onboard terrain model,
+check out the LLRFs and arm and enter Descent mode, each with what to wait for before it is sent
+(:class:`Wait`, onboard time). Procedures, tests and the ``pdi`` and ``terminal`` scenarios all
 fly the same list.
 """
 
@@ -13,7 +15,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from .braking import BrakingProfile, PdiState, plan_braking
+import math
+
+import numpy as np
+
+from .braking import ApproachEntry, BrakingError, BrakingProfile, PdiState, Vehicle, plan_braking
+from .orbits import GRGM_NAME, MU_MOON_M3_S2, Propagator, gravity_model
 from .planner import OdState
 
 #: Terrain model number of the site DEM's onboard (coarse) copy.
@@ -29,9 +36,50 @@ class LandingTarget:
     elevation_m: float
 
 
+PLAN_VEHICLE = Vehicle(main_thrust_n=460.0, main_isp_s=315.0, rct_thrust_n=20.625,
+                       rct_isp_s=290.0, n_inner_rct=16)
+"""Propulsion the braking plan may use: the 460 N main engine plus all 16 inner-ring RCTs
+modulated up to 330 N together (460..790 N; onboard the FSW accepts up to 810 N and keeps the
+rest for attitude control)."""
+PLAN_ENTRY = ApproachEntry(alt_m=7_000.0, v_h_mps=900.0, v_r_mps=-20.0)
+"""Approach entry the braking plan targets (altitude above the mean sphere)."""
+PDI_BEFORE_PERILUNE_S = 60.0
+"""PDI is this long before the perilune, s: the site lies about 100 km beyond the reach of a
+Braking started at the perilune, and an earlier PDI brings the Approach entry to ≈ 150 km
+from the site as the paper flies it."""
+ALL_PREDESCENT_STEPS = 0x1FF
+"""``predescent_steps`` bits 0..8 (every step before arming, onboard ``PredescentStep``)."""
+
+
+@dataclass(frozen=True)
+class Wait:
+    """What to wait for before sending a command of the plan (onboard time).
+
+    Attributes:
+        after_s: Onboard seconds after the previous command completed.
+        steps_mask: ``predescent_steps`` bits that must all be set (0: none).
+        timeout_s: Longest wait for ``steps_mask``, onboard s; then the sequence stops (no-go).
+        why: What the wait is for, in words.
+    """
+
+    after_s: float = 0.0
+    steps_mask: int = 0
+    timeout_s: float = 0.0
+    why: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {"after_s": self.after_s, "steps_mask": self.steps_mask,
+                "timeout_s": self.timeout_s, "why": self.why}
+
+
 @dataclass
 class PreDescentPlan:
-    """The telecommands of the pre-descent sequence and what they were computed from."""
+    """The telecommands of the pre-descent sequence and what they were computed from.
+
+    Attributes:
+        waits: Command index → what to wait for before sending it.
+    """
 
     od: OdState
     pdi_obt_ns: int
@@ -40,16 +88,53 @@ class PreDescentPlan:
     terrain_crc32: int
     commands: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
     active_llrf: int = 1
+    waits: dict[int, Wait] = field(default_factory=dict)
+    perilune_obt_ns: int = 0
 
     def as_dict(self) -> dict[str, Any]:
-        """JSON-ready."""
+        """JSON-ready; each command carries its ``wait`` (or null)."""
         return {"od": self.od.as_dict(), "pdi_obt_ns": self.pdi_obt_ns,
+                "perilune_obt_ns": self.perilune_obt_ns,
                 "target": vars(self.target), "terrain_crc32": self.terrain_crc32,
                 "braking": {"rows": len(self.profile.rows), "crc32": self.profile.crc32,
                             "duration_s": self.profile.duration_s,
                             "downrange_m": self.profile.downrange_m,
                             "propellant_kg": self.profile.propellant_kg},
-                "commands": [{"name": n, "args": a} for n, a in self.commands]}
+                "commands": [{"name": n, "args": a,
+                              "wait": self.waits[i].as_dict() if i in self.waits else None}
+                             for i, (n, a) in enumerate(self.commands)]}
+
+
+def pdi_state(od: OdState, *, mass_kg: float,
+              pdi_before_perilune_s: float = PDI_BEFORE_PERILUNE_S,
+              gravity: str = GRGM_NAME) -> tuple[PdiState, int]:
+    """The state at PDI: the OD state coasted in ``gravity`` to the next perilune less the lead.
+
+    Returns:
+        (PDI state, perilune onboard time ns).
+
+    Raises:
+        BrakingError: No perilune within an orbit, or PDI would precede the OD epoch.
+    """
+    prop = Propagator(gravity_model(gravity, od.t_ns))
+    y0 = np.array([*od.r_I_m, *od.v_I_mps, mass_kg], float)
+    r0 = float(np.linalg.norm(od.r_I_m))
+    a = 1.0 / (2.0 / r0 - float(np.dot(od.v_I_mps, od.v_I_mps)) / MU_MOON_M3_S2)
+    if not a > 0.0:
+        raise BrakingError("OD state is not on a bound orbit; PDI needs an elliptic orbit")
+    period = 2.0 * math.pi * math.sqrt(a ** 3 / MU_MOON_M3_S2)
+    peri = [ap for ap in prop.apsides(0.0, y0, 1.05 * period) if ap.kind == "perilune"]
+    if not peri:
+        raise BrakingError("no perilune within one orbit of the OD epoch; check the OD state")
+    t_pdi = peri[0].t_s - pdi_before_perilune_s
+    if t_pdi < 60.0:
+        raise BrakingError(f"PDI would be {t_pdi:.0f} s after the OD epoch: the OD state must be "
+                           "at least 60 s before PDI (the paper's is 10 min before the "
+                           "perilune); take a newer OD for the next perilune or plan later")
+    y = prop.coast(0.0, y0, t_pdi)
+    t_ns = od.t_ns + int(round(t_pdi * 1e9))
+    return (PdiState(tuple(y[:3]), tuple(y[3:6]), mass_kg, t_ns),
+            od.t_ns + int(round(peri[0].t_s * 1e9)))
 
 
 def _site_and_terrain(target: LandingTarget | None, terrain_crc32: int | None
@@ -76,7 +161,10 @@ def onboard_terrain_crc32() -> int:
 
 def build_plan(od: OdState | Mapping[str, Any], *, mass_kg: float,
                target: LandingTarget | None = None, terrain_crc32: int | None = None,
-               llrf: int = 1, n_nodes: int = 32) -> PreDescentPlan:
+               llrf: int = 1, n_nodes: int = 32,
+               pdi_before_perilune_s: float = PDI_BEFORE_PERILUNE_S,
+               entry: ApproachEntry = PLAN_ENTRY, vehicle: Vehicle = PLAN_VEHICLE,
+               gravity: str = GRGM_NAME) -> PreDescentPlan:
     """The pre-descent telecommands from an OD state.
 
     Args:
@@ -86,15 +174,23 @@ def build_plan(od: OdState | Mapping[str, Any], *, mass_kg: float,
         terrain_crc32: CRC-32 of the onboard terrain model; default the simulation's.
         llrf: LLRF to make active (1 or 2).
         n_nodes: Rows of the braking table.
+        pdi_before_perilune_s: PDI this long before the next perilune, s.
+        entry: Approach entry conditions the braking profile ends at.
+        vehicle: Propulsion the braking profile may use.
+        gravity: Field the OD state is coasted in to PDI (planner names).
 
     Returns:
         The plan with ``commands`` in flight order.
     """
     od = od if isinstance(od, OdState) else OdState.from_dict(od)
     target, terrain_crc32 = _site_and_terrain(target, terrain_crc32)
-    pdi = PdiState.from_od(od, mass_kg=mass_kg, ignite="perilune")
-    profile = plan_braking(pdi, n_nodes=n_nodes)
+    if llrf not in (1, 2):
+        raise BrakingError(f"llrf must be 1 or 2, got {llrf!r}")
+    pdi, t_peri_ns = pdi_state(od, mass_kg=mass_kg, pdi_before_perilune_s=pdi_before_perilune_s,
+                               gravity=gravity)
+    profile = plan_braking(pdi, entry=entry, vehicle=vehicle, n_nodes=n_nodes)
     assert pdi.t_ns is not None
+    waits: dict[int, Wait] = {}
     cmds: list[tuple[str, dict[str, Any]]] = []
     r, v = od.r_I_m, od.v_I_mps
     cmds.append(("NAV_LOAD_OD", {"r_x_m": r[0], "r_y_m": r[1], "r_z_m": r[2], "v_x_mps": v[0],
@@ -112,8 +208,14 @@ def build_plan(od: OdState | Mapping[str, Any], *, mass_kg: float,
     for index in (1, 2):
         cmds.append(("LLRF_POWER", {"index": index, "on": True}))
     for index in (1, 2):
+        if index == 1:
+            waits[len(cmds)] = Wait(after_s=5.0, why="LLRF warm-up after power on")
         cmds.append(("LLRF_CHECKOUT", {"index": index}))
+    waits[len(cmds)] = Wait(after_s=12.0, why="the 10 s LLRF checkout window")
     cmds.append(("LLRF_SELECT", {"index": llrf}))
+    waits[len(cmds)] = Wait(steps_mask=ALL_PREDESCENT_STEPS, timeout_s=600.0,
+                            why="every pre-descent step done (burn-start attitude reached)")
     cmds.append(("DESCENT_ARM", {}))
     cmds.append(("DESCENT_ENTER", {}))
-    return PreDescentPlan(od, pdi.t_ns, profile, target, terrain_crc32, cmds, llrf)
+    return PreDescentPlan(od, pdi.t_ns, profile, target, terrain_crc32, cmds, llrf, waits,
+                          t_peri_ns)

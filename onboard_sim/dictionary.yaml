@@ -507,7 +507,7 @@ events:
       - {name: dv_mps, type: f32, unit: m/s}
       - {name: duration_s, type: f32, unit: s}
       - {name: reason, type: enum, enum: burn_end_reason}
-  - {id: 12, name: DV_COMPLETE, severity: info, description: "Delta-V sequence complete; back to Sun pointing., args: []"}
+  - {id: 12, name: DV_COMPLETE, severity: info, description: "Delta-V sequence complete; back to Sun pointing.", args: []}
   - id: 13
     name: DV_ABORTED
     severity: medium

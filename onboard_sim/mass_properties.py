@@ -7,16 +7,20 @@ Tank model (documented assumptions; the paper gives no tank data):
 * Four identical upright cylindrical tanks (axis along body +Z), inner radius 0.25 m, height
   0.51 m (100 l each): NTO (1440 kg/m³) at azimuth 0° and 180°, MMH (880 kg/m³) at 90° and 270°,
   on a 0.45 m radius, bottoms at z = −0.25 m. Equal volumes hold O/F ≈ 1.64 when full, which is
-  why they are equal. Capacity 464.6 kg: the 315 kg lunar-orbit load fills them to 68 %, the
-  411 kg capture-orbit load (scenarios.py) to 89 %.
+  why they are equal. Capacity 464.6 kg: the 245 kg lunar-orbit load fills them to 53 %, the
+  318 kg capture-orbit load (scenarios.py) to 68 %.
   Tanks of one propellant are cross-fed and drain equally (no lateral imbalance from draining).
 * The liquid sits at the tank bottom (−Z, the outlet end: thrust pushes the vehicle along +Z and a
   propellant-management device holds it there in coast) as a solid cylinder of height
   h = m/(ρπR²): centroid at bottom + h/2, inertia m R²/2 about the tank axis and m(3R² + h²)/12
   across it. A real liquid does not spin with the tank about its axis; the rigid-cylinder inertia
   is an upper bound (the difference is < 3 % of the vehicle's inertia).
-* Dry structure: 285 kg, CoM at (+4, −3, +52) mm in the structural frame, inertia about the dry
-  CoM chosen so the wet vehicle with the 315 kg load has the issue-2 inertia (within 0.5 kg m²).
+* Dry structure: 210 kg, CoM at (+4, −3, +52) mm in the structural frame, inertia about the dry
+  CoM (144, 143.5, 148.4) kg m² on the diagonal. Why 210 kg: the paper's timeline (Braking
+  ≈ 500 s + Approach ≈ 450 s at 460 N plus the inner RCTs) burns ≈ 211 kg, and a ≈ 2 km/s
+  descent at the mixed Isp burns ≈ 48 % of the PDI mass, so the paper-class lander is ≈ 450 kg
+  at PDI and ≈ 230 kg at touchdown (gnc_reference.md §6). The lunar-orbit load is 245 kg
+  (455 kg wet, inertia [[171.2, -2.2, 2.9], [-2.2, 182.9, -1.4], [2.9, -1.4, 205.7]] kg m²).
   The lateral dry-CoM offset is what the main engine thrust line misses (≈ 1.1 N m at 460 N).
 
 The structural (body) frame origin is fixed to the structure: it is the wet CoM of the
@@ -87,9 +91,9 @@ def default_tanks() -> tuple[TankConfig, ...]:
     return tuple(out)
 
 
-DRY_MASS_KG = 285.0
+DRY_MASS_KG = 210.0
 DRY_CM_B_M: Vec3 = (0.004, -0.003, 0.052)
-DRY_INERTIA_B_KGM2: Mat3 = ((195.4, -3.0, 4.1), (-3.0, 194.7, -2.1), (4.1, -2.1, 201.4))
+DRY_INERTIA_B_KGM2: Mat3 = ((144.0, -2.2, 3.0), (-2.2, 143.5, -1.5), (3.0, -1.5, 148.4))
 """Dry inertia about the dry CoM, body axes, kg m² (see the module docstring)."""
 
 

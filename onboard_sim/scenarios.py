@@ -36,16 +36,18 @@ Altitudes are above the mean sphere (1737.4 km). Except for ``descent-orbit``'s 
 perilune, the names give the osculating two-body apsides of the initial state; flown in the
 truth field the apsides differ by up to ~0.6 km (capture perilune 100.3 km, parking 100.5 km,
 lunar-orbit 99.4-100.0 km).
-* ``pdi`` and ``terminal`` are named by DESIGN §4 but not built yet (issue 4): asking for them
-  raises :class:`ScenarioNotAvailable`.
+* ``pdi`` and ``terminal`` (descent start 2 s before PDI, and Terminal Descent at about 120 m)
+  are ``descent-orbit`` flown forward through the pre-descent sequence and the descent:
+  :mod:`onboard_sim.descent_scenarios`.
 
 All start in NORMAL mode, Sun pointing, with dispersions (1σ, per axis) of 2° in attitude about
 the Sun-pointing target and 0.01 deg/s in rate.
 
-Mass: 600 kg in S3 (285 kg dry + 315 kg propellant, :class:`VehicleConfig`); the other scenarios
+Mass: 455 kg in S3 (210 kg dry + 245 kg propellant, :class:`VehicleConfig`; the paper-class
+lander of :mod:`onboard_sim.mass_properties`); the other scenarios
 carry the propellant of the burns between them and S3, by the rocket equation at the main
 engine's 315 s on the impulsive Δv (finite-burn and attitude-control losses, ~1 kg, neglected):
-S1 696.3 kg, S2 652.3 kg, S4 596.1 kg.
+S1 528.0 kg, S2 494.6 kg, S4 452.1 kg.
 
 Onboard navigation upload at time 0:
     ``lunar-orbit`` keeps its issue-2 draw (50 m, 0.05 m/s per inertial axis). The other orbit
@@ -71,6 +73,7 @@ import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -97,8 +100,8 @@ S2_APOLUNE_ALT_M = 2000e3
 """Apolune altitude of the parking orbit S2 (this project's choice, see the module docstring)."""
 PRE_BURN_LEAD_S = 1800.0
 """capture and parking start this long before their perilune (the POI / CRC point), s."""
-S3_MASS_KG = 600.0
-"""Mass in the 100 km orbit: VehicleConfig's 285 kg dry + 315 kg propellant."""
+S3_MASS_KG = 455.0
+"""Mass in the 100 km orbit: VehicleConfig's 210 kg dry + 245 kg propellant."""
 
 
 @dataclass
@@ -117,6 +120,8 @@ class ScenarioInit:
         physics_period_ns, fsw_period_ns: Periods, ns.
         description: One line for listings.
         extras: Scenario facts, JSON-ready (see the module docstring).
+        prepare: Run on the new spacecraft before the scenario starts (checkpoint scenarios
+            fly to their start, :mod:`onboard_sim.descent_scenarios`), or None.
     """
 
     name: str
@@ -132,6 +137,7 @@ class ScenarioInit:
     fsw_period_ns: int = 100_000_000
     description: str = ""
     extras: dict = field(default_factory=dict)
+    prepare: Callable[[Any], None] | None = None
 
 
 class ScenarioNotAvailable(UnknownScenario):
@@ -154,11 +160,8 @@ class ScenarioNotAvailable(UnknownScenario):
 
 ScenarioBuilder = Callable[[np.random.Generator, "int | None"], ScenarioInit]
 _REGISTRY: dict[str, ScenarioBuilder] = {}
-_PLANNED: dict[str, str] = {
-    "pdi": "descent start at perilune, built with the descent GNC in issue 4; "
-           "descent-orbit starts half a revolution before it",
-    "terminal": "terminal descent at about 120 m, built with the descent GNC in issue 4",
-}
+_PLANNED: dict[str, str] = {}
+"""Names reserved for scenarios not built yet → when they come and what to use meanwhile."""
 
 
 def register_scenario(name: str) -> Callable[[ScenarioBuilder], ScenarioBuilder]:
@@ -506,3 +509,8 @@ def descent_orbit(rng: np.random.Generator, epoch_ns: int | None = None) -> Scen
         "descent-orbit", "S4", rng, epoch_ns, 12.6e3, 100e3, -1.0, 0.5 * period,
         "12.6 x 100 km descent orbit (S4) at apolune, 56.8 min before perilune, NORMAL mode",
         "pre-descent sequence, then PDI at the next perilune", trim_perilune=True)
+
+
+# The checkpoint scenarios (pdi, terminal) are S4 flown forward; registered here so that every
+# user of the registry sees them.
+from . import descent_scenarios  # noqa: E402,F401

@@ -95,16 +95,20 @@ class Simulation:
         seed: Seed of every random draw of the run.
         dictionary: The spacecraft dictionary (default: the packaged one).
         send_tm: Called with every TM packet (bytes) in generation order.
-        send_truth: Called with the truth dict every 100 ms of simulation time, or None.
+        send_truth: Called with the truth dict every ``truth_period_ns`` of simulation time, or
+            None.
+        truth_period_ns: Truth sample period, ns (default 100 ms).
     """
 
     def __init__(self, scenario: str = "lunar-orbit", seed: int = 0, *,
                  dictionary: Dictionary | None = None,
                  send_tm: Callable[[bytes], None] | None = None,
-                 send_truth: Callable[[dict], None] | None = None) -> None:
+                 send_truth: Callable[[dict], None] | None = None,
+                 truth_period_ns: int = TRUTH_PERIOD_NS) -> None:
         self.dictionary = dictionary or load_dictionary()
         self.send_tm = send_tm or (lambda _pkt: None)
         self.send_truth = send_truth
+        self.truth_period_ns = int(truth_period_ns)
         self.apid = next(iter(self.dictionary.apids.values()))
         self._unavailable = {p.name: _unavailable(p) for p in self.dictionary.parameters.values()}
         self.reset(scenario, seed)
@@ -121,7 +125,11 @@ class Simulation:
         self._pending: deque[_PendingTc] = deque()
         self._executed: deque[tuple[int, int]] = deque(maxlen=DUPLICATE_WINDOW)
         self._executed_set: set[tuple[int, int]] = set()
+        self._tm_cache: dict[str, Any] = {}
+        self._tm_cache_key: tuple[int, int] | None = None
         sc = self.spacecraft
+        # A checkpoint scenario (pdi, terminal) starts with the clock already running.
+        self.scheduler.time_ns = sc.time_ns
         self.scheduler.add("physics", sc.physics_period_ns, lambda _t: sc.step_physics())
         self.scheduler.add("fsw", sc.fsw_period_ns, self._fsw_cycle)
         self.hk_tasks = {}
@@ -130,7 +138,7 @@ class Simulation:
                 f"hk:{pk.name}", pk.interval_ms * 1_000_000,
                 lambda _t, name=pk.name: self._send_hk(name))
         if self.send_truth is not None:
-            self.scheduler.add("truth", TRUTH_PERIOD_NS, lambda _t: self._send_truth())
+            self.scheduler.add("truth", self.truth_period_ns, lambda _t: self._send_truth())
         self._event("BOOT", {})
 
     @property
@@ -141,7 +149,7 @@ class Simulation:
     @property
     def obt_ns(self) -> int:
         """Onboard time (Unix-epoch ns): scenario epoch + simulation time."""
-        return self.dictionary.epoch_ns + self.scheduler.time_ns
+        return self.spacecraft.epoch_ns + self.scheduler.time_ns
 
     def advance_to(self, t_ns: int) -> None:
         """Run the vehicle up to simulation time ``t_ns``."""
@@ -201,7 +209,12 @@ class Simulation:
         floats, 0 / False / the first enumeration label otherwise, so a packet is never lost.
         """
         values: dict[str, Any] = dict(self._unavailable)
-        values.update(self.spacecraft.telemetry())
+        # Packets due at the same instant share one FSW snapshot (it changes only per cycle).
+        key = (self.scheduler.time_ns, self.spacecraft.fsw.cycles)
+        if self._tm_cache_key != key:
+            self._tm_cache = self.spacecraft.telemetry()
+            self._tm_cache_key = key
+        values.update(self._tm_cache)
         values["tc_accepted_count"] = self.counters.tc_accepted & 0xFFFF
         values["tc_rejected_count"] = self.counters.tc_rejected & 0xFFFF
         return values
@@ -289,66 +302,15 @@ class Simulation:
         sc = self.spacecraft
         if name == "PING":
             self._emit_tm(17, 2, b"")
-        elif name == "SET_MODE":
-            sc.request_mode(args["mode"])
-        elif name == "SET_FDIR":
-            sc.set_fdir(args["check"], bool(args["enabled"]))
         elif name == "SET_HK_INTERVAL":
             self.hk_tasks[args["sid"]].period_ns = int(args["interval_ms"]) * 1_000_000
         elif name in ("ENABLE_HK", "DISABLE_HK"):
             self.hk_tasks[args["sid"]].enabled = name == "ENABLE_HK"
-        elif name == "DV_CONFIGURE":
-            sc.configure_dv(engine=args["engine"], dv_mps=args["dv_mps"],
-                            dir_I=(args["dir_x"], args["dir_y"], args["dir_z"]),
-                            end_mode=args["end_mode"], max_duration_s=args["max_duration_s"],
-                            settle_s=args["settle_s"], attitude_ref=args["attitude_ref"])
-        elif name == "DV_START":
-            start_ns = int(round(args["start_obt_s"] * 1e9))
-            if start_ns <= self.obt_ns:
-                raise CommandRejected(self.dictionary.code("PRECONDITION"),
-                                      "the ignition time is in the past")
-            sc.start_dv(start_ns)
-        elif name == "DV_ABORT":
-            sc.abort_dv()
-        elif name == "DV_PROFILE_POINT":
-            sc.load_profile_point(args["index"], args["t_s"],
-                                  (args["q_w"], args["q_x"], args["q_y"], args["q_z"]))
-        elif name == "DV_PROFILE_CLEAR":
-            sc.clear_profile()
-        elif name == "THR_DECLARE_FAILED":
-            sc.declare_thruster_failed(args["index"], bool(args["failed"]))
-        elif name == "THR_SELECT_BLOCK":
-            sc.select_thruster_block(args["block"])
-        elif name == "NAV_LOAD_OD":
-            sc.load_od_state([args["r_x_m"], args["r_y_m"], args["r_z_m"]],
-                             [args["v_x_mps"], args["v_y_mps"], args["v_z_mps"]],
-                             int(round(args["epoch_obt_s"] * 1e9)))
-        elif name == "SSU_ENABLE":
-            sc.set_ssu_updates(bool(args["enabled"]))
-        elif name == "BRAKING_ROW":
-            sc.load_braking_row(args["index"], args["t_s"], args["pitch_deg"], args["thrust_n"])
-        elif name == "BRAKING_COMMIT":
-            sc.commit_braking_profile(args["n_rows"], args["crc32"],
-                                      int(round(args["pdi_obt_s"] * 1e9)))
-        elif name == "ORIENT_BURN_START":
-            sc.orient_burn_start()
-        elif name == "LANDING_TARGET":
-            sc.set_landing_target(args["lat_deg"], args["lon_deg"], args["elevation_m"])
-        elif name == "TERRAIN_LOAD":
-            sc.load_terrain_model(args["model_id"], args["crc32"])
-        elif name == "LLRF_POWER":
-            sc.llrf_power(args["index"], bool(args["on"]))
-        elif name == "LLRF_CHECKOUT":
-            sc.llrf_checkout(args["index"])
-        elif name == "LLRF_SELECT":
-            sc.select_llrf(args["index"])
-        elif name == "DESCENT_ARM":
-            sc.arm_descent()
-        elif name == "DESCENT_ENTER":
-            sc.enter_descent()
-        elif name == "NAV_UPLOAD_STATE":
-            sc.upload_nav_state([args["r_x_m"], args["r_y_m"], args["r_z_m"]],
-                                [args["v_x_mps"], args["v_y_mps"], args["v_z_mps"]])
+        elif name == "DV_START" and int(round(args["start_obt_s"] * 1e9)) <= self.obt_ns:
+            raise CommandRejected(self.dictionary.code("PRECONDITION"),
+                                  "the ignition time is in the past")
+        elif name in sc.gnc_commands:
+            sc.execute_command(name, args)
         else:  # pragma: no cover - the dictionary and this table are kept in step by a test
             raise CommandRejected(self.dictionary.code("EXECUTION_ERROR"),
                                   f"{name} has no onboard implementation")

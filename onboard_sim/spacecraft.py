@@ -19,6 +19,7 @@ Same scenario, seed, epoch and the same calls at the same simulation times give 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -102,6 +103,10 @@ class Spacecraft:
             init.vehicle.cass.threshold, self.fsw_period_ns, self.physics_period_ns,
             init.epoch_ns, init.mode, init.nav_r_I_m, init.nav_v_I_mps, init.fuel_estimate_kg)
         self._faults: dict[str, Any] = {}
+        if init.prepare is not None:
+            # A checkpoint scenario flies to its start; the extras it records are this run's.
+            self.init = replace(init, extras=dict(init.extras))
+            init.prepare(self)
 
     # --- clocks ------------------------------------------------------------------------------
 
@@ -395,6 +400,81 @@ class Spacecraft:
     def enter_descent(self) -> None:
         """Enter Descent mode; Braking ignites at the profile's PDI time."""
         self.fsw.enter_descent()
+
+    gnc_commands: frozenset[str] = frozenset({
+        "SET_MODE", "SET_FDIR", "DV_CONFIGURE", "DV_START", "DV_ABORT",
+        "DV_PROFILE_POINT", "DV_PROFILE_CLEAR", "THR_DECLARE_FAILED",
+        "THR_SELECT_BLOCK", "NAV_LOAD_OD", "SSU_ENABLE", "BRAKING_ROW",
+        "BRAKING_COMMIT", "ORIENT_BURN_START", "LANDING_TARGET", "TERRAIN_LOAD",
+        "LLRF_POWER", "LLRF_CHECKOUT", "LLRF_SELECT", "DESCENT_ARM", "DESCENT_ENTER",
+        "NAV_UPLOAD_STATE"})
+    """Telecommands :meth:`execute_command` carries out (the flight-software ones)."""
+
+    def execute_command(self, name: str, args: dict[str, Any]) -> None:
+        """Carry out a flight-software telecommand by its dictionary name, arguments in
+        engineering units (what the TC service calls after acceptance; scenario checkpoints
+        and batch runs call it directly).
+
+        Raises:
+            CommandRejected: The flight software refused it (code and reason).
+            KeyError: ``name`` is not in :attr:`gnc_commands`.
+        """
+        sc = self
+        if name == "SET_MODE":
+            sc.request_mode(args["mode"])
+        elif name == "SET_FDIR":
+            sc.set_fdir(args["check"], bool(args["enabled"]))
+        elif name == "DV_CONFIGURE":
+            sc.configure_dv(engine=args["engine"], dv_mps=args["dv_mps"],
+                            dir_I=(args["dir_x"], args["dir_y"], args["dir_z"]),
+                            end_mode=args["end_mode"], max_duration_s=args["max_duration_s"],
+                            settle_s=args["settle_s"], attitude_ref=args["attitude_ref"])
+        elif name == "DV_START":
+            sc.start_dv(int(round(args["start_obt_s"] * 1e9)))
+        elif name == "DV_ABORT":
+            sc.abort_dv()
+        elif name == "DV_PROFILE_POINT":
+            sc.load_profile_point(args["index"], args["t_s"],
+                                  (args["q_w"], args["q_x"], args["q_y"], args["q_z"]))
+        elif name == "DV_PROFILE_CLEAR":
+            sc.clear_profile()
+        elif name == "THR_DECLARE_FAILED":
+            sc.declare_thruster_failed(args["index"], bool(args["failed"]))
+        elif name == "THR_SELECT_BLOCK":
+            sc.select_thruster_block(args["block"])
+        elif name == "NAV_LOAD_OD":
+            sc.load_od_state([args["r_x_m"], args["r_y_m"], args["r_z_m"]],
+                             [args["v_x_mps"], args["v_y_mps"], args["v_z_mps"]],
+                             int(round(args["epoch_obt_s"] * 1e9)))
+        elif name == "SSU_ENABLE":
+            sc.set_ssu_updates(bool(args["enabled"]))
+        elif name == "BRAKING_ROW":
+            sc.load_braking_row(args["index"], args["t_s"], args["pitch_deg"], args["thrust_n"])
+        elif name == "BRAKING_COMMIT":
+            sc.commit_braking_profile(args["n_rows"], args["crc32"],
+                                      int(round(args["pdi_obt_s"] * 1e9)))
+        elif name == "ORIENT_BURN_START":
+            sc.orient_burn_start()
+        elif name == "LANDING_TARGET":
+            sc.set_landing_target(args["lat_deg"], args["lon_deg"], args["elevation_m"])
+        elif name == "TERRAIN_LOAD":
+            sc.load_terrain_model(args["model_id"], args["crc32"])
+        elif name == "LLRF_POWER":
+            sc.llrf_power(args["index"], bool(args["on"]))
+        elif name == "LLRF_CHECKOUT":
+            sc.llrf_checkout(args["index"])
+        elif name == "LLRF_SELECT":
+            sc.select_llrf(args["index"])
+        elif name == "DESCENT_ARM":
+            sc.arm_descent()
+        elif name == "DESCENT_ENTER":
+            sc.enter_descent()
+        elif name == "NAV_UPLOAD_STATE":
+            sc.upload_nav_state([args["r_x_m"], args["r_y_m"], args["r_z_m"]],
+                                [args["v_x_mps"], args["v_y_mps"], args["v_z_mps"]])
+        else:
+            raise KeyError(f"{name} is not a flight-software telecommand; "
+                           f"known: {', '.join(sorted(self.gnc_commands))}")
 
     # --- sim control -------------------------------------------------------------------------
 

@@ -7,11 +7,12 @@ state: the FSW hands over thruster schedules and the main-engine valve command
 
 Vehicle model (issue 3):
 
-* Mass properties from :mod:`onboard_sim.mass_properties`: 285 kg dry + propellant in four
-  tanks (315 kg in the 100 km orbit), CoM and inertia recomputed from the tank loads every
-  ``mass_update_s`` while propellant is used; the total mass is exact every step. At the 315 kg
-  load the inertia about the CoM is the issue-2 tensor [[230, -3, 4], [-3, 245, -2],
-  [4, -2, 275]] kg m² and the CoM is (1.9, -1.4, -15.8) mm in the structural frame. With
+* Mass properties from :mod:`onboard_sim.mass_properties`: 210 kg dry + propellant in four
+  tanks (245 kg in the 100 km orbit), CoM and inertia recomputed from the tank loads every
+  ``mass_update_s`` while propellant is used; the total mass is exact every step. At the 245 kg
+  load the inertia about the CoM is [[171.2, -2.2, 2.9], [-2.2, 182.9, -1.4], [2.9, -1.4, 205.7]]
+  kg m² (``DEFAULT_INERTIA_B_KGM2``) and the CoM is (1.8, -1.4, -38.2) mm in the structural
+  frame. With
   ``tanks=()`` the issue-2 constant model (``inertia_B_kgm2``, ``cm_B_m``) is used instead.
 * Gravity: GRGM1200A to degree/order ``gravity_degree`` (default 20) in the Moon-fixed PA
   frame (:mod:`onboard_sim.gravity`). The central term is evaluated inside every RK4 stage; the
@@ -105,7 +106,7 @@ if TYPE_CHECKING:
     from .terrain import MoonFrame, Terrain
 
 DEFAULT_INERTIA_B_KGM2: tuple[Vec3, Vec3, Vec3] = (
-    (230.0, -3.0, 4.0), (-3.0, 245.0, -2.0), (4.0, -2.0, 275.0))
+    (171.2, -2.2, 2.9), (-2.2, 182.9, -1.4), (2.9, -1.4, 205.7))
 
 
 @dataclass
@@ -203,8 +204,8 @@ class VehicleConfig:
         lds: Descent-camera measurement model.
     """
 
-    dry_mass_kg: float = 285.0
-    propellant_kg: float = 315.0
+    dry_mass_kg: float = 210.0
+    propellant_kg: float = 245.0
     inertia_B_kgm2: tuple[Vec3, Vec3, Vec3] = DEFAULT_INERTIA_B_KGM2
     cm_B_m: Vec3 = (0.0, 0.0, 0.0)
     thrusters: tuple[ThrusterSpec, ...] = field(default_factory=lander_rct_layout)
@@ -480,9 +481,14 @@ class Vehicle:
 
     def command(self, cmd: object) -> None:
         """Take one FSW cycle's thruster command (an ``fsw.attitude_control.ThrusterCommand``):
-        the RCT schedule from now, and ``main_engine_on`` (False when the command has none)."""
+        the RCT schedule from now, and ``main_engine_on`` (False when the command has none)
+        with the valve closing ``main_engine_off_after_ns`` into the cycle when given."""
         self.thrusters.command(self.time_ns, cmd.substep_ns, cmd.schedule)  # type: ignore
-        self.main_engine.command(self.time_ns, bool(getattr(cmd, "main_engine_on", False)))
+        on = bool(getattr(cmd, "main_engine_on", False))
+        self.main_engine.command(self.time_ns, on)
+        off_after = getattr(cmd, "main_engine_off_after_ns", None)
+        if on and off_after is not None:
+            self.main_engine.command(self.time_ns + int(off_after), False)
 
     def set_main_engine_fault(self, *, failed_off: bool | None = None,
                               stuck_on: bool | None = None) -> None:

@@ -54,7 +54,7 @@ def doi_flight():
     f = Flight("lunar-orbit", seed=3)
     f.sim.step_cycles(50)
     od = od_from_truth(f.sim.spacecraft.truth(), np.random.default_rng(3))
-    man = plan("doi", od)
+    man = plan("doi", od, gravity="grgm1200a")  # the ±300 m needs the truth field (planner doc)
     f.send("DV_CONFIGURE", **man.to_dv_configure_args())
     f.send("DV_START", **man.to_dv_start_args())
     # Fly through the sequence (ignition, burn, reverse slew) to 10 minutes before the new perilune.

@@ -287,7 +287,9 @@ class ThrusterCommand:
         schedule: Per sub-step, ``(thruster index, on-time ns)`` pairs.
         on_time_ns: (16,) total commanded on-time per thruster over the cycle, ns.
         on_mask: Bit i set when thruster i has a non-zero on-time in the cycle.
-        main_engine_on: Commanded main-engine valve state for the whole cycle.
+        main_engine_on: Commanded main-engine valve state for the cycle.
+        main_engine_off_after_ns: With ``main_engine_on``: the valve closes this long into the
+            cycle (the Δv cut-off), ns; None: open for the whole cycle.
     """
 
     substep_ns: int
@@ -295,6 +297,7 @@ class ThrusterCommand:
     on_time_ns: list[int]
     on_mask: int = 0
     main_engine_on: bool = False
+    main_engine_off_after_ns: int | None = None
 
     @classmethod
     def off(cls, n_sub: int, substep_ns: int, n_thr: int = 16) -> "ThrusterCommand":

@@ -157,7 +157,7 @@ class MassModel:
         tanks: Tank layout.
     """
 
-    dry_mass_kg: float = 285.0
+    dry_mass_kg: float = 210.0
     dry_cm_B_m: Vec3 = DRY_CM_B_M
     dry_inertia_B_kgm2: tuple[Vec3, Vec3, Vec3] = DRY_INERTIA_B_KGM2
     tanks: tuple[TankConfig, ...] = field(default_factory=default_tanks)

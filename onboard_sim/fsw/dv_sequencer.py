@@ -25,9 +25,12 @@ Timeline (times in simulation ns; ``start_dv`` gives the ignition time):
   off-modulates for attitude. Δv is accumulated from the IMU: the sum of the body-axis
   Δv increments along the thrust axis +Z_B (rotation-free, so profile burns need no attitude
   in the sum). The sample read at a cycle covers the previous cycle, so accumulation starts
-  the cycle after ignition. ``DV``: cut-off at the first cycle where
-  ``accumulated + cutoff_lead_cycles · last increment + tail-off prediction ≥ commanded``,
-  i.e. the cycle boundary nearest the crossing; ``max_duration_s`` is then a backup timer.
+  the cycle after ignition. ``DV``: cut-off in the first cycle where
+  ``accumulated + last increment + tail-off prediction ≥ commanded``. A main-engine burn
+  closes the valve inside that cycle, ``(commanded − accumulated − tail-off) / last increment``
+  of the way through it (the OBC's valve timer; at 1 m/s² a whole-cycle cut would be worth
+  0.1 m/s); an RCT burn cuts at the cycle boundary nearest the crossing
+  (``cutoff_lead_cycles``). ``max_duration_s`` is then a backup timer.
   ``TIMER``: cut-off at the first cycle with burn time ≥ ``max_duration_s``. Burn time counts
   from the ignition cycle: the first FSW cycle at or after the commanded ignition time.
 * ``REV_SLEW``: hold the burn attitude ``post_burn_hold_s`` (engine tail-off; Δv still
@@ -134,7 +137,7 @@ class DvSequencerConfig:
         arm_margin_s: Extra slack in the planned forward-slew start, s.
         post_burn_hold_s: Burn attitude held after cut-off (tail-off) before the reverse
             slew, s.
-        cutoff_lead_cycles: Fraction of the last cycle's Δv increment added to the
+        cutoff_lead_cycles: RCT burns: fraction of the last cycle's Δv increment added to the
             accumulated Δv when deciding the cut-off (0.5: cut at the nearest cycle boundary).
         me_tailoff_s: Main-engine impulse after the valve-close command, in seconds of full
             thrust (added to the cut-off prediction), s. 0.20 s is the engine's shutdown
@@ -177,6 +180,8 @@ class Reference:
         a_R: (3,) reference angular acceleration, reference axes, rad/s².
         thrust: Δv thrusters on this cycle (BURN before cut-off).
         integrate: Run the controller's integral term.
+        cut_after_ns: Main engine: close the valve this long into the cycle (None: the whole
+            cycle as ``thrust`` says), ns.
     """
 
     q_RI: Quat
@@ -184,6 +189,7 @@ class Reference:
     a_R: Vec3 = (0.0, 0.0, 0.0)
     thrust: bool = False
     integrate: bool = False
+    cut_after_ns: int | None = None
 
 
 class SlewPlan:
@@ -627,10 +633,16 @@ class DvSequencer:
                         self.abort("FAULT")     # no thrust where the commands give some
                         return None
             reason = ""
-            if cmd.end_mode == "DV":
-                tail = cfg.me_tailoff_s * accel_mps2 if cmd.engine == "MAIN" else 0.0
-                if (t_ns > self.t_fire_ns and self.dv_accum_mps + cfg.cutoff_lead_cycles
-                        * self.last_dv_inc_mps + tail >= cmd.dv_mps):
+            cut_after_ns: int | None = None
+            if cmd.end_mode == "DV" and t_ns > self.t_fire_ns:
+                if cmd.engine == "MAIN":
+                    left = cmd.dv_mps - self.dv_accum_mps - cfg.me_tailoff_s * accel_mps2
+                    if left < self.last_dv_inc_mps:
+                        reason = "DV"
+                        if left > 0.0:
+                            cut_after_ns = int(self.period_ns * left / self.last_dv_inc_mps)
+                elif (self.dv_accum_mps + cfg.cutoff_lead_cycles * self.last_dv_inc_mps
+                      >= cmd.dv_mps):
                     reason = "DV"
             if not reason and elapsed >= cmd.max_duration_s - 1e-9:
                 reason = "TIMER"
@@ -643,6 +655,9 @@ class DvSequencer:
                                                 "duration_s": elapsed, "reason": reason}))
             self._hold = ref.q_RI
             self._phase(DvState.REV_SLEW)
+            if cut_after_ns:
+                return Reference(ref.q_RI, ref.w_R, thrust=True, integrate=True,
+                                 cut_after_ns=cut_after_ns)
             return Reference(ref.q_RI)
         if st is DvState.REV_SLEW:
             assert self.t_cut_ns is not None and self._hold is not None

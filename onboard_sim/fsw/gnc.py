@@ -70,8 +70,34 @@ from .dv_sequencer import DvCommand, DvSequencer, DvSequencerConfig, DvState, Re
 from .modes import FDIR_CHECKS, FdirConfig, Mode, ModeManager
 
 NOMINAL_INERTIA_B_KGM2: tuple[Vec3, Vec3, Vec3] = (
-    (230.0, -3.0, 4.0), (-3.0, 245.0, -2.0), (4.0, -2.0, 275.0))
+    (171.2, -2.2, 2.9), (-2.2, 182.9, -1.4), (2.9, -1.4, 205.7))
 """Inertia about the CoM the FSW assumes, body axes, kg m² (the vehicle's nominal value)."""
+
+
+def _cut_held_thrusters(cmd: ThrusterCommand, held: Sequence[int], cut_ns: int) -> None:
+    """Close the thrusters held on for a burn ``cut_ns`` into the cycle (the Δv cut-off cycle:
+    the RCT assist stops with the main engine's valve)."""
+    if not held:
+        return
+    held_set = set(held)
+    sub = cmd.substep_ns
+    sched = []
+    for k, step in enumerate(cmd.schedule):
+        t0 = k * sub
+        keep = []
+        for j, on in step:
+            if j in held_set and on == sub:
+                new_on = max(0, min(sub, cut_ns - t0))
+                cmd.on_time_ns[j] -= on - new_on
+                if new_on <= 0:
+                    continue
+                on = new_on
+            keep.append((j, on))
+        sched.append(tuple(keep))
+    cmd.schedule = sched
+    for j in held_set:
+        if cmd.on_time_ns[j] <= 0:
+            cmd.on_mask &= ~(1 << j)
 
 
 class OrbitNavigator:
@@ -206,7 +232,7 @@ class FswConfig:
     dv: DvSequencerConfig = field(default_factory=DvSequencerConfig)
     descent: DescentConfig = field(default_factory=DescentConfig)
     panel_normal_B: Vec3 = (1.0, 0.0, 0.0)
-    dry_mass_kg: float = 285.0
+    dry_mass_kg: float = 210.0
     inertia_B_kgm2: tuple[Vec3, Vec3, Vec3] = NOMINAL_INERTIA_B_KGM2
     main_engine_thrust_n: float = 460.0
     main_engine_isp_s: float = 315.0
@@ -892,7 +918,8 @@ class FlightSoftware:
         if cmd.on_mask:
             used = sum(on * 1e-9 * md for on, md in zip(cmd.on_time_ns, self._mdot))
         if cmd.main_engine_on:
-            used += self._me_mdot * dt
+            off = cmd.main_engine_off_after_ns
+            used += self._me_mdot * (dt if off is None else min(dt, off * 1e-9))
         if used:
             self.fuel_kg = max(0.0, self.fuel_kg - used)
         self.firing_stats.add(cmd, used, self.nav.anomaly_rate_rps * dt)
@@ -929,10 +956,15 @@ class FlightSoftware:
         always_on: tuple[int, ...] = ()
         if thrust and (engine == "RCT" or cfg.inner_assist_main):
             always_on = self.inner_dv_thrusters()
-        return self.tracking_law.command(
+        cmd = self.tracking_law.command(
             e, (w[0] - w_ref[0], w[1] - w_ref[1], w[2] - w_ref[2]), tff,
             integrate=ref.integrate, off_mod=thrust, always_on=always_on,
             main_engine_on=thrust and engine == "MAIN")
+        if ref.cut_after_ns is not None and thrust:
+            if cmd.main_engine_on:
+                cmd.main_engine_off_after_ns = ref.cut_after_ns
+            _cut_held_thrusters(cmd, always_on, ref.cut_after_ns)
+        return cmd
 
     def _update_mass(self, thrusting: bool, dv_B: Vec3, t_ns: int) -> None:
         # Mass from the accelerometer and the nominal thrust of the previous cycle's commands
@@ -979,7 +1011,9 @@ class FlightSoftware:
                     fy += k * s.direction_B[1]
                     fz += k * s.direction_B[2]
         if cmd.main_engine_on:
-            fz += self.config.main_engine_thrust_n
+            off = cmd.main_engine_off_after_ns
+            fz += self.config.main_engine_thrust_n * (1.0 if off is None
+                                                      else min(1.0, off / self.period_ns))
         return (fx, fy, fz)
 
     def _commanded_dv_B(self, cmd: ThrusterCommand) -> Vec3:

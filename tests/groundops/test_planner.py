@@ -130,8 +130,8 @@ def test_hohmann_doi_closed_form_and_finite_burn_loss(s3_truth: OdState) -> None
     loss = (n * m.duration_s) ** 2 / 24 * m.dv_mps
     assert 0.0 <= m.dv_mps - (v_circ - v_apo) < 2e-3
     assert m.dv_mps - (v_circ - v_apo) == pytest.approx(loss, rel=0.2)
-    assert m.duration_s == pytest.approx(burn_duration_s(m.dv_mps, 600.0, F_MAIN, ISP_MAIN))
-    assert 25.0 < m.duration_s < 27.0  # 460 N on 600 kg: 0.77 m/s²
+    assert m.duration_s == pytest.approx(burn_duration_s(m.dv_mps, 455.0, F_MAIN, ISP_MAIN))
+    assert 19.5 < m.duration_s < 20.0  # 460 N on 455 kg: 1.01 m/s²
 
 
 def test_doi_exact_state_finite_burn_hits_12_6_km(s3_truth: OdState) -> None:
@@ -139,7 +139,7 @@ def test_doi_exact_state_finite_burn_hits_12_6_km(s3_truth: OdState) -> None:
     RK4: perilune 12.6 km within ±300 m (in fact within a few m); centred on the impulsive
     point; apolune stays at 100 km."""
     m = plan_doi(s3_truth, gravity="point")
-    r, v, t_end = _fly(s3_truth, m, 600.0)
+    r, v, t_end = _fly(s3_truth, m, 455.0)
     hp, ha, _ = _kepler_apsides(r, v)
     geometric = _min_radius(r, v, 0.8 * 6816.0) - R
     print(f"\nDOI exact state: dv {m.dv_mps:.4f} m/s, {m.duration_s:.2f} s, perilune "
@@ -162,7 +162,7 @@ def _od_spread(truth: OdState, correlated: bool, seeds: range) -> np.ndarray:
     for seed in seeds:
         od = od_from_truth(truth, np.random.default_rng(seed), correlated=correlated)
         m = plan_doi(od, gravity="point")
-        r, v, _ = _fly(truth, m, 600.0)
+        r, v, _ = _fly(truth, m, 455.0)
         errs.append(_kepler_apsides(r, v)[0] - 12_600.0)
     return np.array(errs)
 
@@ -200,7 +200,7 @@ def test_perilune_sensitivity_matches_closed_form(s3_truth: OdState) -> None:
     closed = -4 * a ** 2 * math.sqrt(MU * (2 / (R + 100e3) - 1 / a)) / MU
     assert m.extras["perilune_m_per_dv_mps"] == pytest.approx(closed, rel=1e-3)
     bumped = Manoeuvre(**{**m.__dict__, "dv_mps": m.dv_mps + 0.01})
-    r, v, _ = _fly(s3_truth, bumped, 600.0)
+    r, v, _ = _fly(s3_truth, bumped, 455.0)
     assert _kepler_apsides(r, v)[0] - 12_600.0 == pytest.approx(0.01 * closed, rel=0.02, abs=2.0)
 
 
@@ -226,10 +226,10 @@ def test_doi_j2_model_consistent_with_independent_j2(s3_truth: OdState) -> None:
 
     span = 2.6 * 6816.0
     m = plan_doi(s3_truth, gravity="j2", perilune_pass=3)
-    r, v, _ = _fly(s3_truth, m, 600.0, acc_j2)
+    r, v, _ = _fly(s3_truth, m, 455.0, acc_j2)
     hp3 = _min_radius(r, v, span, acc_j2, nth=3) - R
     mp = plan_doi(s3_truth, gravity="point", perilune_pass=3)
-    r, v, _ = _fly(s3_truth, mp, 600.0, acc_j2)
+    r, v, _ = _fly(s3_truth, mp, 455.0, acc_j2)
     hp3_point = _min_radius(r, v, span, acc_j2, nth=3) - R
     print(f"\nthird perilune in J2: planned with j2 {hp3 - 12600:+.1f} m, with point mass "
           f"{hp3_point - 12600:+.1f} m")
@@ -261,8 +261,8 @@ def test_doi_against_the_truth_gravity_field(s3_truth: OdState) -> None:
             clock["t"] = k * t_ign / n
             r, v, _ = _rk4(r, v, 1.0, t_ign / n, acc_sh)
         c = ISP_MAIN * G0
-        t_burn = 600.0 * c / F_MAIN * (1.0 - math.exp(-m.dv_mps / c))
-        mass, nb = 600.0, math.ceil(t_burn / 0.5)
+        t_burn = 455.0 * c / F_MAIN * (1.0 - math.exp(-m.dv_mps / c))
+        mass, nb = 455.0, math.ceil(t_burn / 0.5)
         for k in range(nb):
             clock["t"] = t_ign + k * t_burn / nb
             r, v, mass = _rk4(r, v, mass, t_burn / nb, acc_sh, F_MAIN * np.array(m.dir_I),
@@ -291,7 +291,7 @@ def test_doi_perilune_direction_and_pass(s3_truth: OdState) -> None:
     h /= np.linalg.norm(h)
     target = np.cross(h, r0 / np.linalg.norm(r0))  # 90° ahead of the start
     m = plan_doi(s3_truth, gravity="point", perilune_dir_I=tuple(target))
-    r, v, t_end = _fly(s3_truth, m, 600.0)
+    r, v, t_end = _fly(s3_truth, m, 455.0)
     t_peri = (m.perilune_obt_ns - s3_truth.t_ns) / 1e9 - t_end
     rp, _vp = _coast(r, v, t_peri, dt=1.0)
     assert math.acos(np.clip(rp @ target / np.linalg.norm(rp), -1, 1)) < 1e-3
@@ -442,6 +442,6 @@ def test_plan_rejects_bad_requests_with_actionable_messages(s3_truth: OdState) -
     with pytest.raises(PlannerError, match="mass_kg must be a number"):
         plan("doi", s3_truth, mass_kg="heavy")
     # JSON-shaped input (what the HTTP endpoint passes) is accepted as is.
-    m = plan("doi", s3_truth.as_dict(), gravity="point", perilune_pass=1, mass_kg=600,
+    m = plan("doi", s3_truth.as_dict(), gravity="point", perilune_pass=1, mass_kg=455,
              sun_I=[0.0, 0.0, 1.0])
     assert m.perilune_alt_m == pytest.approx(12_600.0, abs=0.5)

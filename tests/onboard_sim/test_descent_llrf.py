@@ -5,19 +5,20 @@ active sensor index will be telecommanded". LLRF 1 is failed 300 s after PDI, be
 returns (the boresight looks 30° + pitch below the horizon: returns start ≈ 380 s after PDI,
 when the slant range comes under 16 km). Onboard monitoring sees no return where the terrain
 model predicts one and reports it (event LLRF_INVALID, ``llrf_valid`` false,
-``llrf1_healthy`` false). Two runs (module fixtures, ~15 s each) with the same OD error draw:
+``llrf1_healthy`` false). Two runs of the ``pdi`` scenario (module fixtures, ~20 s each) with
+its OD error draw:
 
 * switch: LLRF_SELECT 2 at PDI + 400 s: navigation goes on (same inertial state, no restart);
   LLRF 2's first samples remove the altitude error accumulated unaided since the OD epoch
-  (≈ 20 m by then) and the landing is nominal;
+  (more than 10 m by then) and the landing is nominal;
 * no switch: no altitude aiding for the whole descent. The OD radial-velocity error of this
-  draw and the IMU errors under thrust integrate to a navigation altitude ≈ 45 m below the
-  truth at the Approach entry and ≈ 220 m below it at the Turn: guidance flies to 150 m
-  navigated, i.e. ≈ 370 m true. Terminal Descent then sinks at its constant 2.5 m/s until the
-  SLRFs (100 m range) acquire, ≈ 110 s longer than planned at ≈ 0.13 kg/s, more than the
-  ≈ 10 kg margin: the propellant runs out in the terminal descent and the vehicle falls,
-  touching down at ≈ 15 m/s (a crash). With an error of the other sign the Approach would fly
-  into the ground before the Turn.
+  draw and the IMU errors under thrust integrate to a navigation altitude more than 10 m below
+  the truth at the Approach entry and more than 150 m below it at the Turn: guidance flies to
+  150 m navigated, i.e. above 250 m true. Terminal Descent then sinks at its constant 2.5 m/s
+  until the SLRFs (100 m range) acquire, far longer than planned, more than the propellant
+  margin: the propellant runs out in the terminal descent and the vehicle falls, touching
+  down above 5 m/s (a crash). With an error of the other sign the Approach would fly into the
+  ground before the Turn.
 """
 
 from __future__ import annotations
@@ -32,12 +33,12 @@ SWITCH_S = 400.0
 
 @pytest.fixture(scope="module")
 def switched():
-    return flight(7, llrf_fail_at_s=FAIL_S, llrf_switch_at_s=SWITCH_S)
+    return flight(llrf_fail_at_s=FAIL_S, llrf_switch_at_s=SWITCH_S)
 
 
 @pytest.fixture(scope="module")
 def not_switched():
-    return flight(7, llrf_fail_at_s=FAIL_S)
+    return flight(llrf_fail_at_s=FAIL_S)
 
 
 def _after_pdi(rec, t_s):

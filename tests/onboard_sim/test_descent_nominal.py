@@ -1,9 +1,13 @@
-"""A nominal powered descent from 10 minutes before PDI to touchdown, against the paper.
+"""A nominal powered descent from the S4 orbit 13 minutes before PDI to touchdown, against the
+paper.
 
-One run (module fixture, ~15 s): the paper-class lander of ``test_descent_support`` (450 kg at
-PDI, 210 kg dry), the paper's OD errors (one draw), the pre-descent sequence through the
-spacecraft facade, then the autonomous descent with the truth terrain, rangefinders, contact
-and the camera measurement model. Figures are truth unless named onboard.
+Runs (module fixtures, ~20 s each) of the ``pdi`` scenario (``test_descent_support``): the
+paper-class lander (≈ 450 kg at PDI, 210 kg dry), the pre-descent sequence flown with the
+ground's plan through the flight software's telecommand entry point, then the autonomous
+descent with the truth terrain, rangefinders, contact and the camera measurement model. The
+nominal run loads a perfect OD state; the dispersed run loads the truth plus the scenario's
+draw of the paper's OD errors (in-track 160 m 1σ, which no descent sensor corrects). Figures
+are truth unless named onboard.
 
 Paper ("Descent GNC", "Braking, Approach and Turn phase simulation", "Terminal Descent Phase
 simulation"): Braking ≈ 500 s over ≈ 650 km, the inertial speed roughly halved; Approach
@@ -17,7 +21,7 @@ import math
 
 import pytest
 
-from test_descent_support import flight
+from test_descent_support import SCENARIO_OD, flight
 
 PHASES = ("PRE_DESCENT", "BRAKING", "APPROACH", "TURN", "TERMINAL", "VERTICAL", "FREE_FALL",
           "LANDED")
@@ -25,7 +29,12 @@ PHASES = ("PRE_DESCENT", "BRAKING", "APPROACH", "TURN", "TERMINAL", "VERTICAL", 
 
 @pytest.fixture(scope="module")
 def run():
-    return flight(7)
+    return flight(None)
+
+
+@pytest.fixture(scope="module")
+def dispersed():
+    return flight(SCENARIO_OD)
 
 
 def _names(rec):
@@ -85,15 +94,30 @@ def test_touchdown_within_the_paper_bounds(run):
     assert ev["rate_dps"] < 1.0
 
 
-def test_landing_dispersion_and_guidance_accuracy(run):
+def test_nominal_landing_within_100_m_of_the_target(run):
+    """Perfect OD: what is left is the inertial navigation error under thrust (attitude
+    knowledge with the SSU off × 1.9 km/s of Δv, IMU scale factors and misalignments) and the
+    ≤ 20 m divert to the safe spot; guidance brings the vehicle to where navigation puts the
+    target."""
     _, rec, s = run
-    # Paper requirement: within 1 km. The true miss (~150-250 m) is the inertial navigation
-    # error (attitude knowledge × 1.9 km/s of Δv, IMU scale factors); the guidance brings
-    # the vehicle to where navigation puts the target (plus the ≤ 20 m divert).
-    assert s["miss_m"] < 1000.0, s
+    print(f"\nnominal: miss {s['miss_m']:.1f} m, onboard range to target "
+          f"{s['nav_range_to_target_m']:.1f} m, margin {s['prop_margin_kg']:.2f} kg")
+    assert s["miss_m"] < 100.0, s
     assert s["nav_range_to_target_m"] < 40.0, s
     div = [a for _, n, a in rec.events if n == "DIVERT"]
     assert len(div) == 1 and div[0]["divert_m"] <= 20.0
+
+
+def test_dispersed_landing_within_the_paper_1_km(dispersed):
+    """With one draw of the paper's OD errors the miss adds the OD position error carried
+    through the descent; the paper's requirement is a dispersion below 1 km."""
+    _, rec, s = dispersed
+    print(f"\ndispersed OD: miss {s['miss_m']:.1f} m, touchdown {s['v_vertical_mps']:.2f} / "
+          f"{s['v_lateral_mps']:.2f} m/s, {s['rate_dps']:.2f} deg/s, margin "
+          f"{s['prop_margin_kg']:.2f} kg")
+    assert s["miss_m"] < 1000.0, s
+    assert s["v_lateral_mps"] < 0.5 and s["v_vertical_mps"] < 1.0 and s["rate_dps"] < 1.0, s
+    assert s["stable"]
 
 
 def test_propellant_margin_is_positive_and_gauged(run):

@@ -136,11 +136,11 @@ def _seq_in_burn(cmd: DvCommand, cfg: DvSequencerConfig) -> tuple[DvSequencer, i
 
 @pytest.mark.parametrize("dv, inc, tail", [(20.0, 0.091, 0.0), (20.0, 0.091, 0.2),
                                            (3.0, 0.044, 0.0)])
-def test_cutoff_is_the_cycle_nearest_the_commanded_dv(dv: float, inc: float, tail: float) -> None:
-    """With a constant IMU increment a per cycle (the sample at a cycle covers the previous
-    one, so accumulation starts the cycle after ignition), the engine is commanded off at the
-    first cycle k ≥ 1 with k a + ½ a + tail ≥ Δv: then |Δv delivered − Δv| ≤ ½ a (within one
-    control cycle) once the predicted tail-off is added."""
+def test_main_engine_cutoff_lands_inside_the_cycle(dv: float, inc: float, tail: float) -> None:
+    """MAIN, constant IMU increment a per cycle (the sample at a cycle covers the previous one,
+    so accumulation starts the cycle after ignition): the cut-off cycle is the first k ≥ 1
+    with k a + a + tail ≥ Δv, and the valve closes (Δv − k a − tail)/a of the way into it, so
+    the delivered Δv (accumulated + in-cycle part + tail-off) is the command to 1e-9 m/s."""
     cfg = DvSequencerConfig(me_tailoff_s=tail)
     seq, t_ign = _seq_in_burn(DvCommand("MAIN", dv, (0.0, 0.0, 1.0), "DV", 500.0, 5.0,
                                         "INERTIAL"), cfg)
@@ -149,15 +149,37 @@ def test_cutoff_is_the_cycle_nearest_the_commanded_dv(dv: float, inc: float, tai
     while seq.state is DvState.BURN:
         ref = seq.step(t_ign + k * 100_000_000, seq.q_burn, seq.q_burn, inc if k else 0.0,
                        0.0, accel)
+        assert ref.thrust
+        k += 1
+    k_cut = k - 1
+    assert k_cut == math.floor((dv - tail * accel) / inc - 1.0) + 1
+    left = dv - k_cut * inc - tail * accel
+    assert 0.0 < left <= inc
+    assert ref.cut_after_ns == int(100_000_000 * left / inc)
+    end = [a for n, a in seq.events if n == "DV_BURN_END"][0]
+    assert end["reason"] == "DV" and end["duration_s"] == pytest.approx(k_cut * 0.1)
+    delivered = end["dv_mps"] + ref.cut_after_ns / 100_000_000 * inc + tail * accel
+    assert delivered == pytest.approx(dv, abs=1e-6)
+
+
+@pytest.mark.parametrize("dv, inc", [(20.0, 0.091), (3.0, 0.044)])
+def test_rct_cutoff_is_the_cycle_nearest_the_commanded_dv(dv: float, inc: float) -> None:
+    """RCT: the thrusters are cut at the first cycle k ≥ 1 with k a + ½ a ≥ Δv, so
+    |Δv delivered − Δv| ≤ ½ a (within one control cycle)."""
+    seq, t_ign = _seq_in_burn(DvCommand("RCT", dv, (0.0, 0.0, 1.0), "DV", 500.0, 5.0,
+                                        "INERTIAL"), DvSequencerConfig())
+    k = 0
+    while seq.state is DvState.BURN:
+        ref = seq.step(t_ign + k * 100_000_000, seq.q_burn, seq.q_burn, inc if k else 0.0,
+                       0.0, inc / 0.1)
         if seq.state is DvState.BURN:
             assert ref.thrust
         k += 1
     k_cut = k - 1
-    expect = math.ceil((dv - tail * accel) / inc - 0.5)
-    assert k_cut == expect
+    assert k_cut == math.ceil(dv / inc - 0.5)
+    assert not ref.thrust and ref.cut_after_ns is None
     end = [a for n, a in seq.events if n == "DV_BURN_END"][0]
-    assert end["reason"] == "DV" and end["duration_s"] == pytest.approx(k_cut * 0.1)
-    assert abs(end["dv_mps"] + tail * accel - dv) <= 0.5 * inc + 1e-12
+    assert end["reason"] == "DV" and abs(end["dv_mps"] - dv) <= 0.5 * inc + 1e-12
 
 
 def test_timer_cutoff_and_dv_backup_timer() -> None:
@@ -283,14 +305,18 @@ def test_doi_sequence_meets_the_paper_bounds() -> None:
     assert rec.ctl["FWD_SLEW"] < 1.0 and rec.ctl["REV_SLEW"] < 1.0, report
     assert rec.ctl["BURN"] < 0.2, report
     assert rec.est["BURN"] < 0.2, report
-    assert rec.me_on_states == {"BURN"}
+    # The valve closes inside the cut-off cycle, the first one of REV_SLEW.
+    assert rec.me_on_states == {"BURN", "REV_SLEW"}
     end = next(a for _, n, a in rec.events if n == "DV_BURN_END")
     tm, tr = sc.telemetry(), sc.truth()
     a_cycle = 0.1 * 20.0 / end["duration_s"]           # Δv of one control cycle, m/s
-    assert end["reason"] == "DV" and 0.08 < a_cycle < 0.1
-    assert abs(tm["dv_accum_mps"] - 20.0) <= a_cycle
     dv_truth = fr.norm(fr.sub(tr["dv_I_mps"], dv0))
-    assert abs(dv_truth - 20.0) <= a_cycle
+    print(f"DOI: one cycle {a_cycle:.4f} m/s, onboard {tm['dv_accum_mps']:.4f} m/s, "
+          f"truth {dv_truth:.4f} m/s")
+    assert end["reason"] == "DV" and 0.1 < a_cycle < 0.13  # 460 N + inner RCTs on 455 kg
+    # Sub-cycle cut-off: well inside one cycle's Δv (IMU noise and the tail-off prediction).
+    assert abs(tm["dv_accum_mps"] - 20.0) <= 0.25 * a_cycle
+    assert abs(dv_truth - 20.0) <= 0.25 * a_cycle
     assert _perilune_altitude_km(tr["r_BM_I_m"], tr["v_BM_I_mps"]) == pytest.approx(12.6, abs=2.0)
     assert tm["dvs_state"] == "COMPLETE" and tm["burn_elapsed_s"] == end["duration_s"]
     assert tm["mass_est_kg"] == pytest.approx(tr["mass_kg"], abs=3.0)

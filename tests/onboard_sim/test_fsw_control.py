@@ -142,8 +142,8 @@ def test_declared_failure_hands_over_to_the_redundant_block() -> None:
     assert sc.step_fsw() == [("THRUSTER_DECLARED", {"index": 2, "failed": True}),
                              ("BLOCK_SWITCH", {"to_block": 2})]
     mask = 0
-    for _ in range(120):
-        sc.advance(S)
+    for _ in range(1200):
+        sc.advance(S // 10)
         mask |= sc.telemetry()["thr_on_mask"]
         assert sc.truth()["sun_angle_deg"] < 15.0
     assert mask and mask & ~0xF0 == 0 and sc.telemetry()["thr_active_block"] == 2

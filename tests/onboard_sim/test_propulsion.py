@@ -116,13 +116,13 @@ def test_main_engine_burn_obeys_the_rocket_equation() -> None:
     assert dv == pytest.approx(ME_ISP_S * G0_MPS2 * math.log(m0 / m1), rel=1e-3)
     assert fr.norm(veh.dv_I_mps) == pytest.approx(dv, rel=1e-12)
     assert fr.norm(veh.omega_BI_B_rps) < 1e-9
-    assert m1 == pytest.approx(285.0 + veh.propellant_kg, abs=1e-9)
+    assert m1 == pytest.approx(210.0 + veh.propellant_kg, abs=1e-9)
 
 
 def test_burn_through_offset_com_gives_the_disturbance_torque() -> None:
-    """Default vehicle (lateral CoM 1.9, −1.4 mm): at steady 460 N the body angular
-    acceleration is J⁻¹ (r_engine − c) × F within 2 % (slosh off), i.e. about 0.66 N m about X
-    and 0.87 N m about Y; no thrust, no rate."""
+    """Default vehicle (lateral CoM 1.8, −1.4 mm): at steady 460 N the body angular
+    acceleration is J⁻¹ (r_engine − c) × F within 2 % (slosh off), i.e. about 0.64 N m about X
+    and 0.85 N m about Y; no thrust, no rate."""
     veh = _free_vehicle(slosh=False)
     veh.command(_cmd(True))
     for _ in range(60):
@@ -135,21 +135,21 @@ def test_burn_through_offset_com_gives_the_disturbance_torque() -> None:
     J = veh.mass.inertia_B_kgm2
     ref = fr.mat_vec(fr.inv3(J), tau)
     assert fr.norm(fr.sub(wdot, ref)) < 0.02 * fr.norm(ref)
-    assert abs(tau[0]) == pytest.approx(0.66, abs=0.02) and abs(tau[1]) == pytest.approx(0.87,
+    assert abs(tau[0]) == pytest.approx(0.64, abs=0.02) and abs(tau[1]) == pytest.approx(0.85,
                                                                                       abs=0.02)
 
 
 def test_mass_properties_follow_the_propellant() -> None:
-    """Reference load 315 kg: 600 kg and the issue-2 inertia within 0.1 kg m²; empty: the dry
+    """Reference load 245 kg: 455 kg and the default inertia within 0.1 kg m²; empty: the dry
     CoM and inertia; from 400 kg down to 200 kg the vertical CoM drops as the liquid columns
     (settled at the tank bottoms, below the dry CoM) shorten, and a burn updates the vehicle's
     CoM and the thruster torque arms."""
     tanks = default_tanks()
-    m, c, J = mass_properties(285.0, (0.004, -0.003, 0.052), VehicleConfig().dry_inertia_B_kgm2,
-                              tanks, split_propellant(315.0, tanks))
-    assert m == pytest.approx(600.0, abs=1e-9)
+    m, c, J = mass_properties(210.0, (0.004, -0.003, 0.052), VehicleConfig().dry_inertia_B_kgm2,
+                              tanks, split_propellant(245.0, tanks))
+    assert m == pytest.approx(455.0, abs=1e-9)
     assert np.allclose(J, DEFAULT_INERTIA_B_KGM2, atol=0.1)
-    m_e, c_e, J_e = mass_properties(285.0, (0.004, -0.003, 0.052),
+    m_e, c_e, J_e = mass_properties(210.0, (0.004, -0.003, 0.052),
                                     VehicleConfig().dry_inertia_B_kgm2, tanks, [0.0] * 4)
     assert c_e == pytest.approx((0.004, -0.003, 0.052), abs=1e-15)
     assert np.allclose(J_e, VehicleConfig().dry_inertia_B_kgm2, atol=1e-12)
@@ -194,8 +194,9 @@ def test_rct_pulse_mode_isp_and_minimum_impulse_bit() -> None:
 
 def test_vehicle_rct_burn_uses_isp_and_reads_missing_main_engine_flag() -> None:
     """Four inner RCTs fully on for 20 s use 4 × 22 N × 20 s / (Isp_pulse g0) of propellant
-    (pulse losses included, within 0.1 %); a command without ``main_engine_on`` leaves the
-    engine off."""
+    (pulse losses included, within 0.1 %); the impulse matches within 0.5 % (the vehicle turns
+    a little under the thrusters' residual torque about the CoM, a cosine loss); a command
+    without ``main_engine_on`` leaves the engine off."""
     veh = _free_vehicle(slosh=False)
     m0 = veh.mass.mass_kg
     sched = [tuple((j, DT) for j in (8, 10, 12, 14))] * 10
@@ -209,7 +210,7 @@ def test_vehicle_rct_burn_uses_isp_and_reads_missing_main_engine_flag() -> None:
     assert used == pytest.approx(4 * RCT_THRUST_N * 20.0 / (RCT_ISP_S * G0_MPS2), rel=1e-3)
     impulse = fr.norm(veh.v_BM_I_mps) * (m0 + veh.mass.mass_kg) / 2
     assert impulse == pytest.approx(4 * RCT_THRUST_N * 20.0 * SPECS[8].pulse_isp_s(20.0)
-                                    / RCT_ISP_S, rel=2e-3)
+                                    / RCT_ISP_S, rel=5e-3)
 
 
 def test_truth_faults_and_clear() -> None:

@@ -121,7 +121,7 @@ def test_scenario_orbit_geometry(name: str) -> None:
     q_t = np.array(sun_pointing_target(tuple(sun)))
     assert 2 * math.degrees(math.acos(min(1.0, abs(q @ q_t)))) < 15.0  # 2° per axis, 1σ
     assert s.mode.value == "NORMAL"
-    assert s.vehicle.dry_mass_kg == 285.0
+    assert s.vehicle.dry_mass_kg == 210.0
 
 
 def test_descent_orbit_perilune_is_12_6_km_in_the_truth_field() -> None:
@@ -180,8 +180,8 @@ def test_star_sensor_clear_of_the_moon_at_12_6_km() -> None:
 
 
 def test_profile_masses_follow_the_rocket_equation() -> None:
-    """S3 has 600 kg; S1/S2 carry the POI and CRC propellant, S4 has spent the DOI's:
-    m = 600 kg · exp(ΣΔv / (315 s · g0)) on the impulsive Δv (POI 201.9, CRC 258.0, DOI 20.0
+    """S3 has 455 kg; S1/S2 carry the POI and CRC propellant, S4 has spent the DOI's:
+    m = 455 kg · exp(ΣΔv / (315 s · g0)) on the impulsive Δv (POI 201.9, CRC 258.0, DOI 20.0
     m/s)."""
     dv = profile_impulsive_dv_mps()
     assert dv["POI"] == pytest.approx(201.9, abs=0.05)
@@ -190,10 +190,10 @@ def test_profile_masses_follow_the_rocket_equation() -> None:
     c = 315.0 * 9.80665
     mass = {n: (lambda veh: veh.dry_mass_kg + veh.propellant_kg)(
         build_scenario(n, np.random.default_rng(0)).vehicle) for n in PROMISED}
-    assert mass["lunar-orbit"] == 600.0
-    assert mass["parking"] == pytest.approx(600.0 * math.exp(dv["CRC"] / c), abs=1e-9)
+    assert mass["lunar-orbit"] == 455.0
+    assert mass["parking"] == pytest.approx(455.0 * math.exp(dv["CRC"] / c), abs=1e-9)
     assert mass["capture"] == pytest.approx(mass["parking"] * math.exp(dv["POI"] / c), abs=1e-9)
-    assert mass["descent-orbit"] == pytest.approx(600.0 * math.exp(-dv["DOI"] / c), abs=1e-9)
+    assert mass["descent-orbit"] == pytest.approx(455.0 * math.exp(-dv["DOI"] / c), abs=1e-9)
     for n in PROMISED:
         s = build_scenario(n, np.random.default_rng(0))
         assert s.fuel_estimate_kg == s.vehicle.propellant_kg
@@ -242,7 +242,7 @@ def test_lunar_orbit_unchanged() -> None:
     assert s.state == (*r, *v, *q0, *(float(x) for x in w0))
     assert s.nav_r_I_m == tuple(r[i] + float(dr[i]) for i in range(3))
     assert s.nav_v_I_mps == tuple(v[i] + float(dv[i]) for i in range(3))
-    assert s.vehicle.propellant_kg == 315.0
+    assert s.vehicle.propellant_kg == 245.0
 
 
 def test_apsis_orbit_state_kepler() -> None:
@@ -262,20 +262,15 @@ def test_apsis_orbit_state_kepler() -> None:
     assert np.linalg.norm(vq) == pytest.approx(math.sqrt(MU * (2 / rn - 1 / a)), rel=1e-12)
 
 
-def test_unknown_and_planned_scenarios_name_the_known_ones() -> None:
-    """pdi and terminal are reserved (issue 4) with their own message; any other unknown name
-    lists the scenarios that can be started. Both are UnknownScenario (the node reports them)."""
+def test_every_design_scenario_is_registered_and_unknown_names_list_them() -> None:
+    """DESIGN §4 names six scenarios; all can be started (none left planned); any other name
+    is an UnknownScenario whose message lists the known ones (the node reports it)."""
     known = scenario_names()
-    assert set(PROMISED) <= set(known)
-    assert set(planned_scenario_names()) == {"pdi", "terminal"}
-    for name in ("pdi", "terminal"):
-        with pytest.raises(ScenarioNotAvailable) as exc:
-            build_scenario(name, np.random.default_rng(0))
-        assert isinstance(exc.value, UnknownScenario)
-        assert "issue 4" in str(exc.value)
-        assert all(k in str(exc.value) for k in known)
+    assert set(known) == set(PROMISED) | {"pdi", "terminal"}
+    assert planned_scenario_names() == ()
     with pytest.raises(UnknownScenario) as exc2:
         build_scenario("lunar_orbit", np.random.default_rng(0))
+    assert not isinstance(exc2.value, ScenarioNotAvailable)
     assert all(k in str(exc2.value) for k in known)
 
 

@@ -76,7 +76,7 @@ def test_slosh_couples_into_attitude_during_a_burn() -> None:
     displacement > 10 µm) and their torque (reaction + CoM shift) is visible (> 1e-3 N m at some
     point) but small (< 0.1 N m, against 1.1 N m from the CoM offset and ~10 N m RCT torques);
     after the burn the body rate differs from the same burn without slosh by > 1e-6 rad/s and
-    < 1e-3 rad/s."""
+    < 5e-3 rad/s (0.1 N m for 60 s on ≈ 180 kg m² bounds it at 3e-2)."""
     class NoGravity:
         mu_m3_s2 = 0.0
 
@@ -99,4 +99,4 @@ def test_slosh_couples_into_attitude_during_a_burn() -> None:
             assert 1e-3 < peak_tau < 0.1
         rates.append(veh.omega_BI_B_rps)
     diff = fr.norm(fr.sub(rates[0], rates[1]))
-    assert 1e-6 < diff < 1e-3
+    assert 1e-6 < diff < 5e-3

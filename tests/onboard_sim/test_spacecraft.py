@@ -49,7 +49,7 @@ def test_sun_pointing_held_30_min() -> None:
     assert max(knowledge[10:]) < 0.05
     assert all(star)
     assert events == [] and sc.mode == "NORMAL"
-    assert 315.0 - tr["fuel_kg"] < 0.05
+    assert 245.0 - tr["fuel_kg"] < 0.05
     assert tm["altitude_m"] == pytest.approx(100e3, abs=2e3)
 
 
@@ -342,7 +342,7 @@ def test_telemetry_and_truth_contract() -> None:
                        "sun_I", "mass_kg", "thr_on", "mode"}
     assert len(tr["q_BI"]) == 4 and len(tr["thr_on"]) == 16 and tr["time_ns"] == sc.time_ns
     assert fr.norm(tr["sun_I"]) == pytest.approx(1.0, abs=1e-12)
-    assert tr["mass_kg"] == pytest.approx(600.0, abs=0.01)
+    assert tr["mass_kg"] == pytest.approx(455.0, abs=0.01)
     assert sc.epoch_ns == Spacecraft(seed=5).epoch_ns == 1_797_120_000_000_000_000
     assert Spacecraft(epoch_ns=1_800_000_000 * S).epoch_ns == 1_800_000_000 * S
     assert sc.fsw_period_ns % sc.physics_period_ns == 0
@@ -381,5 +381,5 @@ def test_orbital_gnc_telemetry_contract() -> None:
     assert math.isnan(tm["dv_time_to_start_s"])
     assert tm["me_on"] is False and tm["ssu_enabled"] and tm["ssu_valid"]
     assert 0.0 < tm["att_sigma_deg"] < 0.05 and tm["att_cons_deg"] < 0.05
-    assert tm["mass_est_kg"] == pytest.approx(285.0 + tm["fuel_kg"])
+    assert tm["mass_est_kg"] == pytest.approx(210.0 + tm["fuel_kg"])
     assert tm["firings_last_orbit"] == 0 and tm["prop_last_orbit_kg"] == 0.0
