@@ -24,7 +24,9 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, Field
 from starlette.concurrency import run_in_threadpool
 
-from .auth import Authenticator, User, login_router
+from ._procedures_api import ProcedureManager, procedures_router
+from .auth import Authenticator, User, login_router, role_allows
+from .authority import AuthorityDenied
 from .dictionary import Dictionary
 from .errors import ArgumentError, CommandStateError, LinkError
 from .ground import GroundSegment
@@ -58,6 +60,7 @@ class ServerConfig:
     viser_url: str | None = None
     viser_port: int | None = None
     view: Any = None  # groundops.view3d.LanderView, fed from telemetry when given
+    procedures_dir: Path | None = None  # None: the repository's procedures/
 
 
 class _Client:
@@ -151,9 +154,14 @@ def create_app(config: ServerConfig) -> FastAPI:
             ground.add_listener(_view_listener(config.view))
         await run_in_threadpool(ground.start)
         app.state.ground, app.state.hub = ground, hub
+        app.state.procedures = ProcedureManager(ground, config.procedures_dir,
+                                                hub.publish_threadsafe)
         try:
             yield
         finally:
+            for run in app.state.procedures.runs.values():
+                if not run.done:
+                    run.abort()
             await run_in_threadpool(ground.stop)
 
     app = FastAPI(title="groundops", version="0.1.0", lifespan=lifespan,
@@ -167,6 +175,9 @@ def create_app(config: ServerConfig) -> FastAPI:
 
     def ground_of(request: Request) -> GroundSegment:
         return request.app.state.ground
+
+    app.include_router(procedures_router(auth, ground_of,
+                                         lambda request: request.app.state.procedures))
 
     @app.exception_handler(ArgumentError)
     async def _argument_error(_request: Request, exc: ArgumentError) -> JSONResponse:
@@ -204,9 +215,16 @@ def create_app(config: ServerConfig) -> FastAPI:
     @app.post("/api/commands", status_code=201, tags=["commands"])
     def send_command(body: CommandRequest, request: Request,
                      user: User = operator) -> dict[str, Any]:
-        """Validate and send a command (critical ones wait for a flight director's release)."""
+        """Validate and send a command (critical ones wait for a flight director's release).
+        While someone else holds command authority (a running procedure, or a user), 409
+        unless the holder consented or the sender is a flight director."""
+        g = ground_of(request)
         try:
-            rec = ground_of(request).send_command(body.name, body.args, user=user.name)
+            g.authority.check_command(user.name, role_allows(user.role, "authority"))
+        except AuthorityDenied as exc:
+            raise HTTPException(409, str(exc)) from exc
+        try:
+            rec = g.send_command(body.name, body.args, user=user.name)
         except LinkError as exc:
             raise HTTPException(503, str(exc)) from exc
         log.info("command %s %s by %s -> #%d", body.name, body.args, user.name, rec.id)

@@ -72,12 +72,14 @@ class Commander:
         notify: Called with a record every time one of its stages changes (any thread).
         describe_code: Failure code -> text (from the dictionary).
         clock_ns: Ground clock (Unix ns).
+        seq_start: First TC sequence count (None: from the wall clock).
     """
 
     def __init__(self, dictionary: Dictionary, send: Callable[[bytes], None],
                  notify: Callable[[CommandRecord], None], *,
                  windows_s: dict[str, float] | None = None,
-                 clock_ns: Callable[[], int] = time.time_ns) -> None:
+                 clock_ns: Callable[[], int] = time.time_ns,
+                 seq_start: int | None = None) -> None:
         self.dictionary = dictionary
         self._send = send
         self._notify = notify
@@ -89,7 +91,7 @@ class Commander:
         self._by_request: dict[tuple[int, int], int] = {}
         # Start the sequence count away from 0 so a restarted ground segment does not collide
         # with counts the vehicle remembers as executed (its duplicate window).
-        self._seq = (time.time_ns() // 1_000_000) & 0x3FFF
+        self._seq = ((time.time_ns() // 1_000_000) if seq_start is None else seq_start) & 0x3FFF
 
     # -- submit / release ---------------------------------------------------------------------
     def submit(self, name: str, args: dict[str, Any], *, user: str,

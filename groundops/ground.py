@@ -19,6 +19,7 @@ from typing import Any
 import zenoh
 
 from .archive import ArchiveWriter, pose_in_frame
+from .authority import CommandAuthority
 from .bus import Keys, open_session
 from .commanding import Commander, CommandRecord
 from .dictionary import Dictionary
@@ -34,6 +35,7 @@ Listener = Callable[[dict[str, Any]], None]
 T_TM_RAW, T_TC_RAW = "/tm/raw", "/tc/raw"
 T_PARAMS, T_COMMANDS, T_EVENTS = "/tm/parameters", "/commands", "/events"
 T_ALARMS, T_TRUTH, T_POSE, T_LINK = "/alarms", "/truth", "/truth/pose", "/link"
+T_AUTHORITY = "/authority"
 PARAMS_SCHEMA = {
     "type": "object", "title": "groundops.TmPacket",
     "properties": {"packet": {"type": "string"}, "seq": {"type": "integer"},
@@ -52,11 +54,16 @@ class GroundSegment:
         listen: zenoh endpoints to listen on.
         zenoh_mode: ``peer``, or ``client`` of a ``groundops router``.
         archive_dir: Directory of the MCAP archive (one file per session), or None for none.
+        clock_ns: Ground clock (Unix ns); a lockstep rehearsal passes the onboard clock.
+        seq_start: First TC sequence count (None: from the wall clock, so a restarted ground
+            does not collide with the vehicle's duplicate window).
     """
 
     def __init__(self, dictionary: Dictionary, *, vehicle: str = "lander",
                  connect: list[str] | None = None, listen: list[str] | None = None,
-                 zenoh_mode: str = "peer", archive_dir: Path | None = None) -> None:
+                 zenoh_mode: str = "peer", archive_dir: Path | None = None,
+                 clock_ns: Callable[[], int] = time.time_ns,
+                 seq_start: int | None = None) -> None:
         self.dictionary = dictionary
         self.keys = Keys(vehicle)
         self.vehicle = vehicle
@@ -64,10 +71,14 @@ class GroundSegment:
         self.zenoh_mode = zenoh_mode
         self.archive_dir = archive_dir
         self.archive: ArchiveWriter | None = None
+        self._clock = clock_ns
         self.store = TelemetryStore(dictionary)
-        self.commander = Commander(dictionary, self._send_tc, self._on_command_change)
+        self.commander = Commander(dictionary, self._send_tc, self._on_command_change,
+                                   clock_ns=clock_ns, seq_start=seq_start)
         self.link_status = "LOS"
-        self.link_since_ns = time.time_ns()
+        self.link_since_ns = clock_ns()
+        self._local_send: Callable[[bytes], None] | None = None
+        self._local_simctl: Callable[[dict[str, Any]], dict[str, Any]] | None = None
         self._alive: set[str] = set()
         self._listeners: list[Listener] = []
         self._inbox: queue.Queue[tuple[str, Any, int]] = queue.Queue()
@@ -78,6 +89,10 @@ class GroundSegment:
         self.last_truth: dict[str, Any] | None = None
         self.ingested = 0
         self.samples_ingested = 0
+        self.last_obt_ns: int | None = None
+        """Newest onboard time seen in TM (Unix ns)."""
+        self.authority = CommandAuthority(clock_ns)
+        self.authority.add_listener(self._on_authority)
 
     # -- life cycle ---------------------------------------------------------------------------
     def start(self) -> GroundSegment:
@@ -107,6 +122,28 @@ class GroundSegment:
         self._ground_event("GROUND_START", "info", f"ground segment up for {self.vehicle}")
         return self
 
+    def start_local(self, send_tc: Callable[[bytes], None],
+                    simctl: Callable[[dict[str, Any]], dict[str, Any]]) -> GroundSegment:
+        """Run without zenoh or threads, wired to an in-process vehicle (lockstep rehearsals):
+        TC packets go to ``send_tc``, sim control to ``simctl``; the caller feeds TM and truth
+        with :meth:`ingest` and calls ``commander.check_timeouts()`` as its clock advances.
+        The link is AOS from the start."""
+        if self.archive_dir is not None:
+            self.archive = ArchiveWriter(Path(self.archive_dir)).start()
+        self._local_send, self._local_simctl = send_tc, simctl
+        self._ingest_alive(self.keys.alive("onboard_sim"), True, self._clock())
+        return self
+
+    def ingest(self, kind: str, item: Any, ground_ns: int) -> None:
+        """Process one received sample synchronously: ``"tm"`` (packet bytes), ``"truth"``
+        (JSON bytes or a dict) or ``"alive"`` ((key, present))."""
+        if kind == "tm":
+            self._ingest_tm(item, ground_ns)
+        elif kind == "truth":
+            self._ingest_truth(item, ground_ns)
+        elif kind == "alive":
+            self._ingest_alive(*item, ground_ns)
+
     def stop(self) -> None:
         """Stop threads, close zenoh, finish the archive file."""
         self._stop.set()
@@ -135,12 +172,16 @@ class GroundSegment:
 
     # -- outgoing -----------------------------------------------------------------------------
     def _send_tc(self, raw: bytes) -> None:
-        if self._tc_pub is None:
+        if self._tc_pub is None and self._local_send is None:
             raise LinkError("the ground segment is not started")
-        now = time.time_ns()
+        now = self._clock()
         if self.archive:
             self.archive.write_raw(T_TC_RAW, raw, now)
-        self._tc_pub.put(raw)
+        if self._local_send is not None:
+            self._local_send(raw)
+        else:
+            assert self._tc_pub is not None
+            self._tc_pub.put(raw)
 
     def send_command(self, name: str, args: dict[str, Any], *, user: str) -> CommandRecord:
         """Validate and send (or hold, if critical) a command. Raises ArgumentError."""
@@ -148,6 +189,8 @@ class GroundSegment:
 
     def simctl(self, body: dict[str, Any], *, timeout_s: float = 10.0) -> dict[str, Any]:
         """Send a sim-control request to the sim's queryable and return its JSON reply."""
+        if self._local_simctl is not None:
+            return self._local_simctl(body)
         if self._session is None:
             raise LinkError("the ground segment is not started")
         replies = self._session.get(self.keys.simctl, payload=json.dumps(body).encode(),
@@ -158,10 +201,16 @@ class GroundSegment:
             return {"ok": False, "message": reply.err.payload.to_string()}
         return {"ok": False, "message": "the onboard sim did not answer (is it running?)"}
 
+    def _on_authority(self, state: dict[str, Any]) -> None:
+        if self.archive:
+            self.archive.write_json(T_AUTHORITY, state, state["ground_ns"],
+                                    schema_name="groundops.Authority")
+        self._emit({"type": "authority", **state})
+
     def _on_command_change(self, rec: CommandRecord) -> None:
         d = rec.as_dict()
         if self.archive:
-            self.archive.write_json(T_COMMANDS, d, time.time_ns(), schema_name="groundops.Command")
+            self.archive.write_json(T_COMMANDS, d, self._clock(), schema_name="groundops.Command")
         self._emit({"type": "command", **d})
 
     # -- incoming -----------------------------------------------------------------------------
@@ -171,12 +220,7 @@ class GroundSegment:
             if kind == "stop":
                 return
             try:
-                if kind == "tm":
-                    self._ingest_tm(item, ground_ns)
-                elif kind == "truth":
-                    self._ingest_truth(item, ground_ns)
-                elif kind == "alive":
-                    self._ingest_alive(*item, ground_ns)
+                self.ingest(kind, item, ground_ns)
             except Exception:  # noqa: BLE001 - one bad sample must never stop ingest
                 log.exception("ingest of a %s sample failed", kind)
 
@@ -191,6 +235,8 @@ class GroundSegment:
             self.store.count_bad_packet(apid)
             self._ground_event("TM_BAD_PACKET", "low", f"TM packet rejected ({exc.reason}): {exc}")
             return
+        if pkt.obt_ns is not None and (self.last_obt_ns is None or pkt.obt_ns > self.last_obt_ns):
+            self.last_obt_ns = pkt.obt_ns
         lost = self.store.count_packet(pkt.apid, pkt.seq_count, ground_ns)
         if lost:
             self._ground_event("TM_GAP", "low", f"{lost} TM packet(s) missing before sequence "
@@ -227,8 +273,8 @@ class GroundSegment:
                 self.archive.write_json(T_ALARMS, d, ground_ns, schema_name="groundops.Alarm")
             self._emit({"type": "alarm", **d})
 
-    def _ingest_truth(self, raw: bytes, ground_ns: int) -> None:
-        truth = json.loads(raw)
+    def _ingest_truth(self, raw: bytes | dict[str, Any], ground_ns: int) -> None:
+        truth = raw if isinstance(raw, dict) else json.loads(raw)
         self.last_truth = truth
         if self.archive:
             self.archive.write_json(T_TRUTH, truth, ground_ns, schema_name="groundops.Truth")
@@ -260,7 +306,7 @@ class GroundSegment:
 
     def _ground_event(self, name: str, severity: str, message: str, *,
                       obt_ns: int | None = None) -> None:
-        ev = self.store.add_event(name, severity, obt_ns=obt_ns, ground_ns=time.time_ns(),
+        ev = self.store.add_event(name, severity, obt_ns=obt_ns, ground_ns=self._clock(),
                                   source="ground", message=message)
         self._publish_event(ev)
 

@@ -1,4 +1,4 @@
-"""The descent checkpoint scenarios: ``pdi`` and ``terminal``.
+"""The descent checkpoint scenarios: ``pre-descent``, ``pdi`` and ``terminal``.
 
 Both are the ``descent-orbit`` (S4) rehearsal flown forward, so they are what a rehearsal from
 S4 reaches, not a separate set-up:
@@ -14,6 +14,8 @@ S4 reaches, not a separate set-up:
   the truth :data:`OD_AFTER_START_S` after the start plus one draw of the paper's OD errors, and
   the commands, their waits and the braking profile come from the ground's
   :func:`groundops.predescent.build_plan` (the scenario plays the ground team).
+* ``pre-descent`` is the start itself (no ``prepare``): the pre-descent sequence is the
+  rehearsal's to fly, 2 minutes before the paper's OD epoch.
 * ``pdi`` stops :data:`PDI_LEAD_S` before PDI: Descent mode entered, burn-start attitude held,
   ignition at the profile's PDI time. ``terminal`` flies on, with the same flight software,
   until Terminal Descent begins (about 120 m); that takes about 1000 s of simulation (≈ 8 s of
@@ -110,7 +112,8 @@ def _checkpoint_start(rng: np.random.Generator, epoch_ns: int | None, name: str,
     od_seed = int(rng.integers(2 ** 62))
     extras = {"profile": "S4", "from": "descent-orbit", "coast_from_s4_s": t_start,
               "nav_error_ric": {"dr_m": list(dp), "dv_mps": list(dq)}, "od_seed": od_seed,
-              "next": "Braking at PDI" if name == "pdi" else "touchdown"}
+              "next": {"pdi": "Braking at PDI", "terminal": "touchdown"}.get(
+                  name, "the pre-descent sequence")}
     return replace(s4, name=name, epoch_ns=epoch, state=(*r, *v, *q0, *w0), nav_r_I_m=nav_r,
                    nav_v_I_mps=nav_v, description=description, extras=extras,
                    prepare=prepare)
@@ -204,6 +207,15 @@ def fly_to_terminal(sc: Spacecraft) -> None:
             raise CheckpointFailed(f"the descent left Descent mode (now {sc.mode}) before "
                                    "Terminal Descent")
     raise CheckpointFailed(f"no Terminal Descent within {TERMINAL_MAX_S:.0f} s of PDI")
+
+
+@register_scenario("pre-descent")
+def pre_descent(rng: np.random.Generator, epoch_ns: int | None = None) -> ScenarioInit:
+    """S4 13 min before perilune, NORMAL mode: where the pre-descent sequence starts (the
+    checkpoints' start, not flown further)."""
+    return _checkpoint_start(rng, epoch_ns, "pre-descent",
+                             "S4 13 min before perilune, NORMAL mode: fly the pre-descent "
+                             "sequence", None)
 
 
 @register_scenario("pdi")

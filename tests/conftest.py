@@ -22,6 +22,8 @@ PASSWORD = "rehearsal-pass"
 USERS = {"op": "operator", "op2": "operator", "fd1": "flight_director",
          "fd2": "flight_director", "cond": "conductor", "view": "viewer"}
 
+pytest_plugins = ["groundops.proc.pytest_plugin"]
+
 
 @dataclass
 class Rehearsal:
@@ -35,6 +37,7 @@ class Rehearsal:
     tokens: dict[str, str]
     app: object
     view: object
+    procedures_dir: Path | None = None
 
     def client(self, user: str | None = None) -> httpx.Client:
         headers = {"Authorization": f"Bearer {self.tokens[user]}"} if user else {}
@@ -83,9 +86,16 @@ def rehearsal(tmp_path_factory) -> Iterator[Rehearsal]:
     from groundops.view3d import LanderView
 
     view = LanderView(port=free_port()).start()
+    # The library's procedures, copied so that tests can add their own next to them.
+    import shutil
+
+    from groundops.proc.api import procedures_dir
+
+    procs = tmp / "procedures"
+    shutil.copytree(procedures_dir(), procs, ignore=shutil.ignore_patterns("__pycache__"))
     config = ServerConfig(dictionary=load(), authenticator=Authenticator(store), connect=[zenoh],
                           listen=[ground_zenoh], archive_dir=tmp / "archive", view=view,
-                          viser_url=view.url, viser_port=view.port)
+                          viser_url=view.url, viser_port=view.port, procedures_dir=procs)
     app = create_app(config)
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=http_port,
                                            log_level="warning"))
@@ -99,7 +109,7 @@ def rehearsal(tmp_path_factory) -> Iterator[Rehearsal]:
             r = c.post("/api/login", json={"username": name, "password": PASSWORD})
             assert r.status_code == 200, r.text
             tokens[name] = r.json()["token"]
-    reh = Rehearsal(base, zenoh, ground_zenoh, tmp / "archive", sim, tokens, app, view)
+    reh = Rehearsal(base, zenoh, ground_zenoh, tmp / "archive", sim, tokens, app, view, procs)
     wait_for(lambda: reh.ground().link_status == "AOS", 30, "AOS from the sim")
     try:
         yield reh

@@ -263,10 +263,11 @@ def test_apsis_orbit_state_kepler() -> None:
 
 
 def test_every_design_scenario_is_registered_and_unknown_names_list_them() -> None:
-    """DESIGN §4 names six scenarios; all can be started (none left planned); any other name
+    """DESIGN §4 names six scenarios, plus pre-descent (the checkpoints' start); all can be
+    started (none left planned); any other name
     is an UnknownScenario whose message lists the known ones (the node reports it)."""
     known = scenario_names()
-    assert set(known) == set(PROMISED) | {"pdi", "terminal"}
+    assert set(known) == set(PROMISED) | {"pre-descent", "pdi", "terminal"}
     assert planned_scenario_names() == ()
     with pytest.raises(UnknownScenario) as exc2:
         build_scenario("lunar_orbit", np.random.default_rng(0))

@@ -1,0 +1,1 @@
+"""The procedure engine: language, runner, backends, as-run log (see ``api.py``)."""
