@@ -176,6 +176,29 @@ def create_app(config: ServerConfig) -> FastAPI:
     def ground_of(request: Request) -> GroundSegment:
         return request.app.state.ground
 
+    @app.middleware("http")
+    async def audit_mutations(request: Request, call_next: Any) -> Any:
+        # Who did what, when, from where: every request that can change something.
+        response = await call_next(request)
+        if request.method not in ("GET", "HEAD", "OPTIONS"):
+            g = getattr(request.app.state, "ground", None)
+            if g is not None:
+                user = request.scope.get("state", {}).get("user")
+                detail = request.scope.get("state", {}).get("audit", {})
+                g.audit.record(user=user.name if user is not None else None,
+                               client=request.client.host if request.client else None,
+                               method=request.method, path=request.url.path,
+                               status=response.status_code, **detail)
+        return response
+
+    @app.get("/api/audit", tags=["session"])
+    def audit(request: Request, user: str | None = None, path_prefix: str | None = None,
+              since_ns: int | None = None, limit: int = Query(1000, ge=1, le=100_000),
+              _u: User = Depends(auth.dependency("authority"))) -> list[dict[str, Any]]:
+        """The audit trail (flight directors), newest first: who did what, when, from where."""
+        return ground_of(request).audit.query(user=user, path_prefix=path_prefix,
+                                              since_ns=since_ns, limit=limit)
+
     app.include_router(procedures_router(auth, ground_of,
                                          lambda request: request.app.state.procedures))
 
@@ -219,6 +242,8 @@ def create_app(config: ServerConfig) -> FastAPI:
         While someone else holds command authority (a running procedure, or a user), 409
         unless the holder consented or the sender is a flight director."""
         g = ground_of(request)
+        request.scope.setdefault("state", {})["audit"] = {"command": body.name,
+                                                          "args": body.args}
         try:
             g.authority.check_command(user.name, role_allows(user.role, "authority"))
         except AuthorityDenied as exc:
@@ -374,12 +399,18 @@ def create_app(config: ServerConfig) -> FastAPI:
     def simctl(body: SimctlRequest, request: Request, user: User = conductor) -> dict[str, Any]:
         """Test-conductor requests to the onboard sim (reset, speed, pause, step, fault)."""
         req = body.model_dump()
+        request.scope.setdefault("state", {})["audit"] = {"simctl": req}
         log.info("simctl %s by %s", req, user.name)
         return ground_of(request).simctl(req)
 
     # -- live stream --------------------------------------------------------------------------
     @app.websocket("/api/stream")
     async def stream(ws: WebSocket, user: User = Depends(auth.dependency("read"))) -> None:
+        # Only the console's own origin (a page elsewhere must not ride a user's token).
+        origin = ws.headers.get("origin")
+        if origin is not None and origin.split("://", 1)[-1] != ws.headers.get("host"):
+            await ws.close(code=1008, reason="cross-origin WebSocket refused")
+            return
         await ws.accept()
         g: GroundSegment = ws.app.state.ground
         hub: Hub = ws.app.state.hub

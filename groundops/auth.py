@@ -912,6 +912,8 @@ class Authenticator:
                     headers={"WWW-Authenticate": "Bearer"},
                 )
             user = self.user_for_token(token)
+            if user is not None:
+                conn.scope.setdefault("state", {})["user"] = user   # for the audit trail
             if user is None:
                 raise HTTPException(
                     status.HTTP_401_UNAUTHORIZED,

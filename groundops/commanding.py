@@ -20,7 +20,10 @@ from .errors import ArgumentError, CommandStateError
 from .packets import VerificationReport, encode_tc
 
 #: How long each onboard stage may take after the previous one, in ground seconds.
-DEFAULT_WINDOWS_S = {"accepted": 5.0, "started": 10.0, "completed": 30.0}
+DEFAULT_WINDOWS_S = {"awaiting_release": 600.0, "accepted": 5.0, "started": 10.0,
+                     "completed": 30.0}
+"""Stage windows, s: a held critical command expires when no flight director releases it
+within ``awaiting_release``; the onboard stages time out after their windows."""
 ONBOARD_STAGES = ("accepted", "started", "completed")
 
 
@@ -197,6 +200,16 @@ class Commander:
         now = self._clock()
         with self._lock:
             for rec in self.records.values():
+                if rec.state == "awaiting_release":
+                    held = rec.stages[-1]
+                    window = self.windows_s["awaiting_release"]
+                    if now - held.ground_ns > window * 1e9:
+                        held.status, held.ground_ns = "timeout", now
+                        held.message = (f"not released within {window:g} s: the command "
+                                        "expired; send it again if it is still wanted")
+                        rec.state = "timeout"
+                        self._notify(rec)
+                    continue
                 if rec.state not in ("sent", "accepted", "started"):
                     continue
                 prev = max(s.ground_ns for s in rec.stages if s.status == "ok")

@@ -19,6 +19,7 @@ from typing import Any
 import zenoh
 
 from .archive import ArchiveWriter, pose_in_frame
+from .audit import AUDIT_TOPIC, AuditTrail
 from .authority import CommandAuthority
 from .bus import Keys, open_session
 from .commanding import Commander, CommandRecord
@@ -93,6 +94,7 @@ class GroundSegment:
         """Newest onboard time seen in TM (Unix ns)."""
         self.authority = CommandAuthority(clock_ns)
         self.authority.add_listener(self._on_authority)
+        self.audit = AuditTrail(self._on_audit, clock_ns)
 
     # -- life cycle ---------------------------------------------------------------------------
     def start(self) -> GroundSegment:
@@ -200,6 +202,11 @@ class GroundSegment:
                 return json.loads(reply.ok.payload.to_bytes())
             return {"ok": False, "message": reply.err.payload.to_string()}
         return {"ok": False, "message": "the onboard sim did not answer (is it running?)"}
+
+    def _on_audit(self, rec: Any) -> None:
+        if self.archive:
+            self.archive.write_json(AUDIT_TOPIC, rec.as_dict(), rec.ground_ns,
+                                    schema_name="groundops.Audit")
 
     def _on_authority(self, state: dict[str, Any]) -> None:
         if self.archive:

@@ -190,3 +190,31 @@ def test_as_run_entries_are_archived(rehearsal, procs):
                                             topics=["/authority"])]
     assert any(a["action"] == "procedure_start" for a in auth)
     assert any(a["action"] == "consent" and a["by"] == "op" for a in auth)
+
+
+def test_run_on_server_from_the_terminal_client(rehearsal, procs):
+    """``groundops proc run NAME --server URL``'s client: starts the run, prints the as-run
+    entries, answers the prompt from its input, returns the final snapshot."""
+    import io
+
+    from groundops.proc._remote import run_on_server
+    from tests.conftest import PASSWORD
+
+    out = io.StringIO()
+    questions = []
+
+    def ask(q):
+        questions.append(q)
+        return "go"
+
+    snap = run_on_server(rehearsal.base_url, "op", PASSWORD, "tp_prompt", {}, out=out, ask=ask)
+    assert snap["state"] == "completed", snap
+    assert questions == ["Go for the mode check? [go/no-go] "]
+    text = out.getvalue()
+    assert "verify   PASS [Check] gnc_mode equals NORMAL" in text
+    from groundops.proc.errors import ProcedureError
+
+    with pytest.raises(ProcedureError, match="refused to run nope"):
+        run_on_server(rehearsal.base_url, "op", PASSWORD, "nope", {}, out=out, ask=ask)
+    with pytest.raises(ProcedureError, match="login as op refused"):
+        run_on_server(rehearsal.base_url, "op", "wrong", "tp_prompt", {}, out=out, ask=ask)

@@ -101,3 +101,22 @@ def test_sequence_counts_are_distinct(rig):
         cmdr.submit("PING", {}, user="op", mode=None)
     seqs = [decode_tc(r, D).seq_count for r in sent]
     assert len(set(seqs)) == 5 and cmdr.history(2)[0]["id"] == 5
+
+
+def test_a_held_critical_command_expires_when_nobody_releases_it(rig):
+    """The release window (600 s by default): after it the command times out at
+    awaiting_release with a message saying it expired; a late release is refused; nothing was
+    sent."""
+    cmdr, sent, changes, clock = rig
+    rec = cmdr.submit("SET_FDIR", {"check": "SUN_SAFE", "enabled": False}, user="fd1", mode=None)
+    clock.t += int(599e9)
+    cmdr.check_timeouts()
+    assert rec.state == "awaiting_release"
+    clock.t += int(2e9)
+    cmdr.check_timeouts()
+    assert rec.state == "timeout" and changes[-1] == "timeout"
+    held = next(s for s in rec.stages if s.stage == "awaiting_release")
+    assert held.status == "timeout" and "expired" in held.message
+    with pytest.raises(CommandStateError, match="not awaiting release"):
+        cmdr.release(rec.id, user="fd2")
+    assert sent == []
