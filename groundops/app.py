@@ -121,24 +121,6 @@ class SimctlRequest(BaseModel):
     op: str
 
 
-def _view_listener(view: Any) -> Any:
-    def on_msg(msg: dict[str, Any]) -> None:
-        if msg.get("type") == "tm" and msg.get("packet") == "GNC":
-            p = msg["params"]
-            try:
-                q = [p[k]["value"] for k in ("q_BI_w", "q_BI_x", "q_BI_y", "q_BI_z")]
-                rates = [p[k]["value"] for k in ("rate_x_dps", "rate_y_dps", "rate_z_dps")]
-            except KeyError:
-                return
-            view.update_attitude(q, rates_dps=rates, mode=p.get("gnc_mode", {}).get("value"),
-                                 obt_s=msg["obt_ns"] / 1e9)
-        elif msg.get("type") == "link":
-            view.set_link(msg["status"] == "AOS")
-        elif msg.get("type") == "truth" and "sun_I" in msg:
-            view.set_sun(msg["sun_I"])
-    return on_msg
-
-
 def create_app(config: ServerConfig) -> FastAPI:
     """Build the FastAPI app for one vehicle."""
     auth = config.authenticator
@@ -151,7 +133,9 @@ def create_app(config: ServerConfig) -> FastAPI:
         hub = Hub(asyncio.get_running_loop())
         ground.add_listener(hub.publish_threadsafe)
         if config.view is not None:
-            ground.add_listener(_view_listener(config.view))
+            from .view3d import view_listener
+
+            ground.add_listener(view_listener(config.view))
         await run_in_threadpool(ground.start)
         app.state.ground, app.state.hub = ground, hub
         app.state.procedures = ProcedureManager(ground, config.procedures_dir,
