@@ -280,6 +280,10 @@ def run(name: str, *, seconds: float | None = None, count: int = 200) -> Iterato
         yield from bench_tc(count)
     elif name == "descent":
         yield from bench_descent()
+    elif name == "montecarlo":
+        from .montecarlo._cli import bench_montecarlo
+
+        yield from bench_montecarlo(count if count != 200 else None)
     elif name == "sim":
         yield from bench_sim(seconds)
     elif name == "archive":

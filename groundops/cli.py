@@ -244,6 +244,405 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- proc ---------------------------------------------------------------------------------------
+def _proc_dir(args: argparse.Namespace) -> Path | None:
+    return getattr(args, "dir", None)
+
+
+def _proc_load(args: argparse.Namespace):
+    from .proc._library import load
+
+    return load(args.procedure, _proc_dir(args))
+
+
+def _fmt_params(params: dict) -> str:
+    """``Procedure.params`` (defaults, ``inspect.Parameter.empty`` when required) in words."""
+    import inspect
+
+    return ", ".join(f"{k}={'(required)' if v is inspect.Parameter.empty else repr(v)}"
+                     for k, v in params.items())
+
+
+def cmd_proc_list(args: argparse.Namespace) -> int:
+    """Every procedure of the folder: title, status, scenario, parameters."""
+    from .proc._library import default_dir, load
+
+    d = _proc_dir(args) or default_dir()
+    procs, broken = [], []
+    for f in sorted(d.glob("*.py")):
+        if f.stem.startswith("_"):
+            continue
+        try:
+            procs.append(load(f))
+        except GroundopsError as exc:
+            broken.append({"name": f.stem, "path": str(f), "error": str(exc)})
+    rows = [pr.summary() for pr in procs]
+    if args.json:
+        print(json.dumps({"procedures": rows, "unloadable": broken}, indent=1, default=str))
+    else:
+        if not rows and not broken:
+            print(f"no procedures in {d}")
+        w = max([len(r["name"]) for r in rows + broken] + [4])
+        print(f"{'NAME':{w}s}  {'STATUS':8s}  {'SCENARIO':14s}  TITLE")
+        for pr, r in zip(procs, rows):
+            print(f"{r['name']:{w}s}  {r['status']:8s}  {str(r.get('scenario') or '-'):14s}  "
+                  f"{r['title']}")
+            if pr.params:
+                print(f"{'':{w}s}  params: {_fmt_params(pr.params)}")
+        for b in broken:
+            print(f"{b['name']:{w}s}  {'BROKEN':8s}  {'-':14s}  {b['error']}")
+    return 1 if broken else 0
+
+
+def cmd_proc_show(args: argparse.Namespace) -> int:
+    """A procedure's header and its source with line numbers."""
+    proc = _proc_load(args)
+    h = proc.header
+    print(f"{proc.title} ({proc.name})  {proc.path}")
+    print(f"  status      : {h['status']}")
+    print(f"  scenario    : {h.get('scenario', '-')}")
+    print(f"  purpose     : {h['purpose']}")
+    print("  preconditions:")
+    for c in h["preconditions"]:
+        print(f"    - {c}")
+    for k, v in h.items():
+        if k not in ("title", "purpose", "preconditions", "status", "scenario"):
+            print(f"  {k:12s}: {v}")
+    print(f"  params      : {_fmt_params(proc.params) or 'none'}")
+    print("-" * 78)
+    for i, line in enumerate(proc.source.splitlines(), 1):
+        print(f"{i:4d}  {line}")
+    return 0
+
+
+def _asrun_line(e) -> str:
+    """One as-run entry as a terminal line (onboard UTC, step, line, kind, result, text)."""
+    from datetime import datetime, timezone
+
+    t = ("--:--:--.---" if e.obt_ns is None else
+         datetime.fromtimestamp(e.obt_ns / 1e9, tz=timezone.utc).strftime("%H:%M:%S.%f")[:-3])
+    res = "" if e.ok is None else (" PASS" if e.ok else " FAIL")
+    where = f"[{e.step}" + (f" L{e.line}" if e.line else "") + "]" if e.step else ""
+    return f"{t} {where} {e.kind}{res}: {e.text}"
+
+
+def _ask(question: str) -> str:
+    """input(), echoing the answer when stdin is not a terminal (a script's answers show in
+    the transcript). Raises EOFError when stdin is closed."""
+    a = input(question).strip()
+    if not sys.stdin.isatty():
+        print(a, flush=True)
+    return a
+
+
+def _proc_run_on_server(args: argparse.Namespace) -> int:
+    """``proc run NAME --server URL --user U``: the run executes on the server."""
+    import getpass
+
+    from .proc._remote import run_on_server
+    from .proc._validate import parse_params
+
+    user = args.user or getpass.getuser()
+    password = (getpass.getpass(f"password for {user}: ") if sys.stdin.isatty()
+                else sys.stdin.readline().rstrip("\n"))
+    snap = run_on_server(args.server, user, password, args.name,
+                         parse_params(args.param or []))
+    print(f"run {snap['id']}: {snap['state']}" + (f" ({snap['error']})" if snap.get("error")
+                                                  else ""))
+    return 0 if snap["state"] == "completed" else 1
+
+
+def cmd_proc_run(args: argparse.Namespace) -> int:
+    """Run a procedure against an embedded lockstep rehearsal; exit 0 only if it completed."""
+    import getpass
+
+    from .archive import default_archive_dir
+    from .lockstep import LockstepRehearsal
+    from .proc._backends import LockstepBackend
+    from .proc._runner import Policy, ProcedureRun
+    from .proc._validate import parse_params
+    from .proc.errors import ProcedureError
+
+    if args.server:
+        return _proc_run_on_server(args)
+    proc = _proc_load(args)
+    params = parse_params(args.param or [])
+    policy = Policy.from_file(args.policy) if args.policy else None
+    if args.export and Path(args.export).suffix.lower() not in (".md", ".html"):
+        raise ProcedureError(f"--export {args.export}: give a .md or .html file name")
+    scenario = args.scenario or str(proc.header.get("scenario", "lunar-orbit"))
+    archive = args.archive or default_archive_dir()
+    user = getpass.getuser()
+    reh = LockstepRehearsal(scenario, args.seed, archive_dir=archive)
+    try:
+        reh.speed = args.speed
+        reh.advance(1.0)               # first housekeeping in the ground's store
+        run = ProcedureRun(proc, LockstepBackend(reh), params=params, user=user, policy=policy)
+        print(f"{proc.title} ({proc.name}) on {scenario}, seed {args.seed}, speed "
+              f"{'max' if math.isinf(args.speed) else args.speed}"
+              + ("" if policy else "; prompts, releases and failures are asked here"),
+              flush=True)
+        run.start()
+        _follow(run, user)
+    finally:
+        reh.close()
+    print(f"{run.state}" + (f": {run.error}" if run.error else ""), flush=True)
+    if reh.ground is not None and reh.ground.archive is not None:
+        print(f"archive: {reh.ground.archive.path}")
+    if args.export:
+        out = Path(args.export)
+        out.write_text(run.export("html" if out.suffix.lower() == ".html" else "md"))
+        print(f"as-run log: {out}")
+    return 0 if run.state == "completed" else 1
+
+
+def _follow(run, user: str) -> None:
+    """Print the run's as-run entries as they come; answer its prompts, critical releases and
+    failure decisions from the terminal. Ends when the run logged its end."""
+    from .proc.errors import ProcedureError
+
+    k = 0
+    ended = False
+    asked: set[int] = set()
+    interrupts = 0
+    # A failure holds for a decision only without a policy or with on_failure: hold.
+    holds = run.policy is None or run.policy.on_failure == "hold"
+    while not ended:
+        try:
+            new = run.asrun.since(k)
+            k += len(new)
+            for e in new:
+                print(_asrun_line(e), flush=True)
+                if e.kind == "end":
+                    ended = True
+                elif (e.kind == "wait" and "waiting for a flight director's release" in e.text
+                      and e.data.get("command_id") is not None and run.policy is None):
+                    a = _ask(f"  release {e.text.split(' is critical')[0]} as {user}? "
+                             "[yes/no] ")
+                    if a.lower() in ("y", "yes"):
+                        run.backend.release(int(e.data["command_id"]), user=user)
+                    else:
+                        print("  not released: aborting the run", flush=True)
+                        run.abort()
+            if ended:
+                break
+            p = run.prompt_pending
+            if p is not None and id(p) not in asked:
+                asked.add(id(p))
+                choices = p.get("choices")
+                while True:
+                    a = _ask(f"? {p['question']}" + (f" [{'/'.join(choices)}]" if choices else "")
+                             + " ")
+                    try:
+                        run.answer(a)
+                        break
+                    except ProcedureError as exc:
+                        print(f"  {exc}", flush=True)
+                        if run.prompt_pending is None:
+                            break
+            elif (holds and run.state == "failed" and run.failure is not None
+                  and not run.asrun.since(k)):
+                f = run.failure
+                # The as-run failure entry has the line of the failing call itself.
+                fe = [e for e in run.asrun.since(0) if e.kind == "failure"]
+                line = fe[-1].line if fe and fe[-1].line else f.get("line")
+                print(f"  failed at step '{f.get('step')}' line {line}: "
+                      f"{f.get('error')}", flush=True)
+                while True:
+                    a = _ask("? retry, skip or abort? [retry/skip/abort] ").lower()
+                    if a in ("retry", "skip", "abort"):
+                        break
+                getattr(run, a)()
+                time.sleep(0.05)
+            else:
+                time.sleep(0.05)
+        except EOFError:
+            print("stdin closed: aborting the run", flush=True)
+            run.abort()
+            run.join()
+        except KeyboardInterrupt:
+            interrupts += 1
+            if interrupts > 1:
+                raise
+            print("\ninterrupt: aborting the run (Ctrl-C again to quit at once)", flush=True)
+            run.abort()
+    run.join()
+
+
+def cmd_proc_validate(args: argparse.Namespace) -> int:
+    """A validation campaign (groundops.proc._validate); exit 0 only if every run completed."""
+    from .proc._validate import approve, parse_params, validate, verdict
+
+    proc = _proc_load(args)
+    show = not args.quiet and sys.stderr.isatty()
+    try:
+        res = validate(proc, runs=args.runs, seed=args.seed, faults=args.faults or [],
+                       policy=args.policy, workers=args.workers,
+                       params=parse_params(args.param or []), scenario=args.scenario,
+                       out=args.out, only=args.only, max_onboard_s=args.max_onboard_s,
+                       html_report=args.html, resume=args.resume, progress=show)
+    except KeyboardInterrupt:
+        print(f"interrupted: the finished runs are reported in {args.out}/report.md "
+              "(--resume continues the campaign)", file=sys.stderr)
+        return 130
+    s = res.summary
+    t = s["totals"]
+    print(f"{verdict(s)}: {t['completed']} of {t['finished']} runs of {proc.name} completed "
+          f"({t['failed']} failed, {t['aborted']} aborted, {t['error']} broken); "
+          f"{s['timing']['runs_per_min']} runs/min on {s['timing']['workers']} worker(s)")
+    for f in s["failures"][:20]:
+        print(f"  run {f['index']} (seed {f['seed']}) {f['state']} at step '{f['step']}' line "
+              f"{f['line']}" + (f" branch '{f['branch']}'" if f["branch"] else "")
+              + (f" faults {'; '.join(f['faults'])}" if f["faults"] else "")
+              + f": {f['error']}  [{res.out / f['mcap'] if f['mcap'] else 'no archive'}]")
+    if len(s["failures"]) > 20:
+        print(f"  ... {len(s['failures']) - 20} more in the report")
+    print(f"report: {res.out / 'report.md'}")
+    if args.approve:
+        if not res.ok:
+            print(f"groundops: {proc.name} not approved: {t['completed']} of {t['planned']} runs "
+                  "completed; fix the failures above and run the campaign again",
+                  file=sys.stderr)
+            return 1
+        dest = approve(res, proc)
+        print(f"approved: {proc.path} status set to approved; report kept in {dest}")
+    return 0 if res.ok else 1
+
+
+def cmd_proc_export(args: argparse.Namespace) -> int:
+    """Rebuild as-run logs from an archive's /procedures/asrun topic."""
+    from .archive import iter_messages
+    from .proc._asrun import AsRunEntry, to_html, to_markdown
+    from .proc._backends import ASRUN_TOPIC
+    from .proc.errors import ProcedureError
+
+    if not args.file.exists():
+        raise ProcedureError(f"{args.file}: no such archive file")
+    runs: dict[str, list[AsRunEntry]] = {}
+    for m in iter_messages(args.file, topics=[ASRUN_TOPIC]):
+        d = m.json()
+        try:
+            e = AsRunEntry(**d)
+        except TypeError as exc:
+            raise ProcedureError(f"{args.file}: a {ASRUN_TOPIC} message is not an as-run entry "
+                                 f"({exc})") from exc
+        runs.setdefault(e.run_id, []).append(e)
+    if not runs:
+        raise ProcedureError(f"{args.file} holds no as-run log (topic {ASRUN_TOPIC})")
+    if args.run is None:
+        if len(runs) > 1:
+            raise ProcedureError(f"{args.file} holds the runs {', '.join(runs)}: choose one with "
+                                 "--run ID")
+        run_id = next(iter(runs))
+    elif args.run not in runs:
+        raise ProcedureError(f"no run {args.run!r} in {args.file}; it holds "
+                             f"{', '.join(runs)}")
+    else:
+        run_id = args.run
+    entries = sorted(runs[run_id], key=lambda e: e.seq)
+    start = next((e for e in entries if e.kind == "start"), None)
+    end = next((e for e in reversed(entries) if e.kind == "end"), None)
+    hdr = (start.data.get("header") if start else None) or {}
+    title = str(hdr.get("title", run_id))
+    name = run_id.rsplit("-", 1)[0]
+    user = start.text.rsplit(" started by ", 1)[-1] if start and " started by " in start.text \
+        else "-"
+    header = {"procedure": f"{title} ({name})", "run": run_id, "user": user,
+              "params": start.data.get("params", {}) if start else {},
+              "state": end.data.get("state") if end else "unfinished (no end in the archive)",
+              "status": hdr.get("status"),
+              "branches": ", ".join(end.data.get("branches") or []) or "-" if end else "-",
+              "archive": str(args.file)}
+    fmt = args.format or ("html" if args.output and args.output.suffix.lower() == ".html"
+                          else "md")
+    text = (to_html if fmt == "html" else to_markdown)(title, header, entries)
+    if args.output:
+        args.output.write_text(text)
+        print(f"as-run log of {run_id}: {args.output}", file=sys.stderr)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def _add_proc_parser(sub) -> None:
+    """``groundops proc list|show|run|validate|export`` (procedures, docs/procedures.md)."""
+    p = sub.add_parser("proc", help="flight procedures: list, show, run, validate, export")
+    ps = p.add_subparsers(dest="proc_cmd", required=True)
+
+    def dir_opt(q: argparse.ArgumentParser) -> None:
+        q.add_argument("--dir", type=Path, default=None, metavar="DIR",
+                       help="procedures folder (default: the repository's procedures/)")
+
+    q = ps.add_parser("list", help="every procedure: title, status, scenario, parameters")
+    dir_opt(q)
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.set_defaults(func=cmd_proc_list)
+
+    q = ps.add_parser("show", help="a procedure's header and source")
+    q.add_argument("procedure", help="name in the procedures folder, or a .py path")
+    dir_opt(q)
+    q.set_defaults(func=cmd_proc_show)
+
+    def run_opts(q: argparse.ArgumentParser) -> None:
+        q.add_argument("procedure", help="name in the procedures folder, or a .py path")
+        dir_opt(q)
+        q.add_argument("--param", action="append", metavar="KEY=VALUE",
+                       help="procedure parameter (value read as YAML: 1.5, true, [0,0,1])")
+        q.add_argument("--scenario", default=None,
+                       help="scenario (default: the procedure header's)")
+        q.add_argument("--policy", type=Path, default=None, metavar="FILE",
+                       help="YAML policy answering prompts (answers, default, "
+                            "release_critical, releaser, on_failure)")
+
+    q = ps.add_parser("run", help="run a procedure against an embedded lockstep rehearsal")
+    run_opts(q)
+    q.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
+    q.add_argument("--speed", type=_speed, default=math.inf,
+                   help="sim seconds per wall second, or 'max' (default max)")
+    q.add_argument("--archive", type=Path, default=None, metavar="DIR",
+                   help="archive directory (default: the user's data directory)")
+    q.add_argument("--export", type=Path, default=None, metavar="FILE",
+                   help="write the as-run log at the end (.md or .html)")
+    q.add_argument("--server", default=None, metavar="URL",
+                   help="run it on this ground server instead (http://127.0.0.1:8000); the "
+                        "password is read from the terminal or stdin")
+    q.add_argument("--user", default=None, help="user name on the server (default: you)")
+    q.set_defaults(func=cmd_proc_run)
+
+    q = ps.add_parser("validate", help="validation campaign: many dispersed, fault-injected "
+                                       "runs; report per step")
+    run_opts(q)
+    q.add_argument("--runs", type=int, default=20, help="number of runs (default 20)")
+    q.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    q.add_argument("--faults", action="extend", nargs="+", metavar="SPEC",
+                   help="fault spec FAULT[:K=V,...][@t=LO..HI,p=P], e.g. "
+                        "llrf_failed:index=1@t=300..900 or thruster_failed_off:index=0..15@p=0.5")
+    q.add_argument("--workers", type=int, default=None,
+                   help="parallel processes (default: all cores; 1 runs in this process)")
+    q.add_argument("--out", type=Path, required=True, metavar="DIR", help="report folder")
+    q.add_argument("--approve", action="store_true",
+                   help="if every run completed: keep the report beside the procedure and set "
+                        "its status to approved")
+    q.add_argument("--html", action="store_true", help="also write report.html")
+    q.add_argument("--only", type=int, nargs="+", metavar="INDEX", default=None,
+                   help="run only these run indexes (replay runs of the same campaign)")
+    q.add_argument("--max-onboard-s", type=float, default=None, metavar="S",
+                   help="abort a run after S onboard seconds (default: no limit)")
+    q.add_argument("--resume", action="store_true",
+                   help="keep finished runs of an interrupted campaign in --out")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=cmd_proc_validate)
+
+    q = ps.add_parser("export", help="as-run log of a run from an archive file")
+    q.add_argument("file", type=Path, help="MCAP archive file")
+    q.add_argument("--run", default=None, metavar="ID", help="run id (when the file has several)")
+    q.add_argument("--format", choices=["md", "html"], default=None,
+                   help="md or html (default: from -o's suffix, else md)")
+    q.add_argument("-o", "--output", type=Path, default=None, metavar="OUT",
+                   help="output file (default: stdout)")
+    q.set_defaults(func=cmd_proc_export)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``groundops``."""
     parser = argparse.ArgumentParser(prog="groundops", description=__doc__)
@@ -299,11 +698,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_archive)
 
     p = sub.add_parser("bench", help="benchmarks (one JSON object per figure)")
-    p.add_argument("name", choices=["tm", "tc", "archive", "sim", "descent"])
+    p.add_argument("name", choices=["tm", "tc", "archive", "sim", "descent", "montecarlo"])
     p.add_argument("--seconds", type=float, default=None,
                    help="duration (tm: default 10 s; sim: default one orbital period)")
     p.add_argument("--count", type=int, default=200, help="samples of latency benchmarks")
     p.set_defaults(func=cmd_bench)
+
+    _add_proc_parser(sub)
+    from .montecarlo._cli import add_parser as add_montecarlo
+
+    add_montecarlo(sub)
     return parser
 
 

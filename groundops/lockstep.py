@@ -43,18 +43,21 @@ class LockstepRehearsal:
         archive_dir: MCAP archive directory (one file), or None.
         dictionary: Spacecraft dictionary (default: the packaged one).
         vehicle: Vehicle id.
+        spacecraft: Start from this ``onboard_sim`` spacecraft instead of the scenario (a
+            Monte Carlo run rerun as a rehearsal).
     """
 
     def __init__(self, scenario: str = "lunar-orbit", seed: int = 0, *,
                  archive_dir: Path | None = None, dictionary: Dictionary | None = None,
-                 vehicle: str = "lander") -> None:
+                 vehicle: str = "lander", spacecraft: Any = None) -> None:
         from onboard_sim.simulation import Simulation
 
         d = dictionary or load_dictionary()
         self.ground: GroundSegment | None = None
         self._early: list[tuple[str, Any, int]] = []   # what the sim emits while it boots
         self.sim = Simulation(scenario, seed, dictionary=d, send_tm=self._on_tm,
-                              send_truth=self._on_truth, truth_period_ns=TRUTH_PERIOD_NS)
+                              send_truth=self._on_truth, truth_period_ns=TRUTH_PERIOD_NS,
+                              spacecraft=spacecraft)
         self.ground = GroundSegment(d, vehicle=vehicle, archive_dir=archive_dir,
                                     clock_ns=self.clock_ns, seq_start=SEQ_START)
         self.ground.start_local(self.sim.submit_tc, self.simctl)

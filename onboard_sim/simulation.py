@@ -98,17 +98,21 @@ class Simulation:
         send_truth: Called with the truth dict every ``truth_period_ns`` of simulation time, or
             None.
         truth_period_ns: Truth sample period, ns (default 100 ms).
+        spacecraft: Start from this spacecraft (e.g. a dispersed Monte Carlo copy) instead of
+            building ``scenario`` with ``seed``; a later :meth:`reset` builds afresh.
     """
 
     def __init__(self, scenario: str = "lunar-orbit", seed: int = 0, *,
                  dictionary: Dictionary | None = None,
                  send_tm: Callable[[bytes], None] | None = None,
                  send_truth: Callable[[dict], None] | None = None,
-                 truth_period_ns: int = TRUTH_PERIOD_NS) -> None:
+                 truth_period_ns: int = TRUTH_PERIOD_NS,
+                 spacecraft: Spacecraft | None = None) -> None:
         self.dictionary = dictionary or load_dictionary()
         self.send_tm = send_tm or (lambda _pkt: None)
         self.send_truth = send_truth
         self.truth_period_ns = int(truth_period_ns)
+        self._given_spacecraft = spacecraft
         self.apid = next(iter(self.dictionary.apids.values()))
         self._unavailable = {p.name: _unavailable(p) for p in self.dictionary.parameters.values()}
         self.reset(scenario, seed)
@@ -117,7 +121,12 @@ class Simulation:
     def reset(self, scenario: str, seed: int) -> None:
         """Start the scenario afresh: new vehicle, clock at 0, counters at 0, BOOT event."""
         self.scenario, self.seed = scenario, int(seed)
-        self.spacecraft = Spacecraft(scenario, self.seed, epoch_ns=self.dictionary.epoch_ns)
+        given, self._given_spacecraft = self._given_spacecraft, None
+        if given is not None:
+            self.spacecraft = given
+            self.scenario, self.seed = given.scenario, given.seed
+        else:
+            self.spacecraft = Spacecraft(scenario, self.seed, epoch_ns=self.dictionary.epoch_ns)
         self.scheduler = Scheduler()
         self.counters = OnboardCounters()
         self._seq = 0
@@ -130,8 +139,10 @@ class Simulation:
         sc = self.spacecraft
         # A checkpoint scenario (pdi, terminal) starts with the clock already running.
         self.scheduler.time_ns = sc.time_ns
-        self.scheduler.add("physics", sc.physics_period_ns, lambda _t: sc.step_physics())
+        # FSW before physics at a shared instant, as Spacecraft.advance does: a run in the
+        # Simulation and the same run through the facade are the same trajectory, bit for bit.
         self.scheduler.add("fsw", sc.fsw_period_ns, self._fsw_cycle)
+        self.scheduler.add("physics", sc.physics_period_ns, lambda _t: sc.step_physics())
         self.hk_tasks = {}
         for pk in self.dictionary.packets.values():
             self.hk_tasks[pk.name] = self.scheduler.add(

@@ -161,3 +161,27 @@ def set_status(path: Path, status: str) -> None:
         raise ProcedureLoadError(f"{path}: no literal \"status\": \"draft|approved\" in HEADER "
                                  "to rewrite; edit the header by hand")
     path.write_text(new)
+
+
+def call(name: str, **params: Any) -> Any:
+    """Run library procedure ``name``'s ``main(**params)`` inside the current run (a procedure
+    calling another: its steps, commands, waits and branches go into the caller's as-run log,
+    under the caller's command authority).
+
+    Returns:
+        What the called ``main`` returns.
+
+    Raises:
+        ProcedureLoadError: No such procedure, or a parameter it does not take.
+    """
+    proc = load(name)
+    unknown = sorted(set(params) - set(proc.params))
+    if unknown:
+        raise ProcedureLoadError(f"{proc.name} has no parameter(s) {', '.join(unknown)}; it "
+                                 f"takes {', '.join(proc.params) or 'none'}")
+    from ._runner import _current  # here: _runner imports this module
+
+    run = _current.get()
+    if run is not None:
+        run._log("log", f"call {proc.name} ({proc.title}) with {params}")
+    return proc.main(**params)

@@ -502,7 +502,7 @@ class ProcedureRun:
                 return fn()
             except (CommandFailed, VerificationFailed, WaitTimeout, PromptTimeout) as exc:
                 self.failure = {"what": what, "error": str(exc), "step": self.current_step,
-                                "line": self.current_line}
+                                "line": self._line()}
                 self._log("failure", str(exc), ok=False, what=what)
                 hold = (self.policy is None) or self.policy.on_failure == "hold"
                 if not hold:

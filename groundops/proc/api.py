@@ -50,6 +50,9 @@ from ._runner import step as step
 from ._runner import tm as tm
 from ._runner import verify as verify
 from ._runner import wait_for as wait_for
+from ._validate import FaultSpec as FaultSpec
+from ._validate import approve as approve_procedure
+from ._validate import validate as validate_procedure
 from .errors import AuthorityError as AuthorityError
 from .errors import CommandFailed as ProcedureCommandFailed
 from .errors import ProcedureAborted as ProcedureAborted
@@ -67,4 +70,5 @@ __all__ = [
     "bits_set", "branch", "current_run", "discover_procedures", "equals", "event",
     "greater_than", "less_than", "load_procedure", "log", "near", "od_state", "onboard_time_s", "not_", "not_equals", "one_of",
     "procedures_dir", "prompt", "send", "sleep", "step", "tm", "verify", "wait_for", "within",
+    "FaultSpec", "approve_procedure", "validate_procedure",
 ]

@@ -1,0 +1,1 @@
+"""Descent Monte Carlo at scale (see ``api.py``)."""

@@ -1,0 +1,314 @@
+"""One Monte Carlo run: the nominal checkpoint, dispersed, flown to touchdown by the rehearsal's
+own flight software and truth models (no second, simplified GNC).
+
+Start ``descent`` (default): the ``pdi`` checkpoint (S4 flown through the pre-descent sequence
+by the ground's plan, 2 s before ignition) is built once per worker process and copied for each
+run. Start ``pre-descent``: the ``pre-descent`` scenario, dispersed, then the pre-descent
+sequence flown by the ground's plan, then the descent (≈ 8 s more per run).
+
+Dispersions (paper, "Monte Carlo runs for landing dispersion"; all from the run's seed):
+
+* truth position and velocity: Gaussian in RIC axes with the given 3σ (default 3 × the paper's
+  OD 1σ); the navigation keeps its estimate, so this is the initial navigation error;
+* attitude (truth and estimate rotated together: a control transient, not a knowledge error)
+  and body rates: uniform per axis;
+* descent-start mass: truth propellant uniform between the bounds (the onboard book-keeping
+  keeps the nominal, as a gauging error would);
+* main-engine and per-RCT thrust scale factors (Gaussian, 3σ given), specific-impulse scale
+  (mixture-ratio error, Gaussian);
+* IMU misalignment and scale factors re-drawn (3σ given), LLRF boresights tilted (3σ given).
+
+Success criteria (configurable): propellant and altitude at the end of the Approach above
+thresholds, touchdown vertical and lateral speed and body rate below thresholds, miss distance
+below a threshold.
+"""
+
+from __future__ import annotations
+
+import copy
+import copyreg
+import math
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import CampaignError
+
+# The terrain keeps memoryviews on its arrays; let copies and pickles share the arrays' data.
+copyreg.pickle(memoryview, lambda m: (memoryview, (m.obj,)))
+
+
+@dataclass(frozen=True)
+class Dispersions:
+    """Dispersion settings (see the module docstring); 3σ values unless named otherwise."""
+
+    position_3sigma_ric_m: tuple[float, float, float] = (22.5, 480.0, 105.0)
+    velocity_3sigma_ric_mps: tuple[float, float, float] = (0.45, 0.018, 0.234)
+    attitude_uniform_deg: float = 0.5
+    rate_uniform_dps: float = 0.02
+    mass_kg: tuple[float, float] = (447.0, 455.0)
+    main_thrust_3sigma: float = 0.03
+    rct_thrust_3sigma: float = 0.05
+    isp_3sigma: float = 0.01
+    imu_misalignment_3sigma_urad: float = 300.0
+    imu_scale_factor_3sigma_ppm: float = 300.0
+    llrf_misalignment_3sigma_deg: float = 0.3
+
+
+@dataclass(frozen=True)
+class Criteria:
+    """Success thresholds."""
+
+    approach_end_prop_min_kg: float = 3.0
+    approach_end_alt_min_m: float = 80.0
+    touchdown_vertical_max_mps: float = 1.0
+    touchdown_lateral_max_mps: float = 0.5
+    touchdown_rate_max_dps: float = 1.0
+    miss_max_m: float = 1000.0
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A campaign: where runs start, what is dispersed, what counts as success.
+
+    Attributes:
+        start: ``"descent"`` or ``"pre-descent"``.
+        checkpoint_seed: Seed of the nominal checkpoint (scenario seed).
+        max_flight_s: Longest flight before a run is declared failed, s.
+    """
+
+    start: str = "descent"
+    checkpoint_seed: int = 0
+    max_flight_s: float = 1500.0
+    dispersions: Dispersions = field(default_factory=Dispersions)
+    criteria: Criteria = field(default_factory=Criteria)
+
+    @classmethod
+    def from_mapping(cls, d: dict[str, Any]) -> Campaign:
+        """From a campaign file's content.
+
+        Raises:
+            CampaignError: Unknown keys or bad values, named.
+        """
+        d = dict(d or {})
+        disp = d.pop("dispersions", {}) or {}
+        crit = d.pop("criteria", {}) or {}
+        for name, sub, klass in (("dispersions", disp, Dispersions),
+                                 ("criteria", crit, Criteria)):
+            known = set(klass.__dataclass_fields__)
+            extra = set(sub) - known
+            if extra:
+                raise CampaignError(f"campaign {name}: unknown key(s) {', '.join(sorted(extra))};"
+                                    f" known: {', '.join(sorted(known))}")
+        extra = set(d) - {"start", "checkpoint_seed", "max_flight_s"}
+        if extra:
+            raise CampaignError(f"campaign: unknown key(s) {', '.join(sorted(extra))}")
+        try:
+            dd = Dispersions(**{k: tuple(v) if isinstance(v, list) else v
+                                for k, v in disp.items()})
+            cc = Criteria(**crit)
+            c = cls(dispersions=dd, criteria=cc, **d)
+        except TypeError as exc:
+            raise CampaignError(f"campaign: {exc}") from exc
+        if c.start not in ("descent", "pre-descent"):
+            raise CampaignError("campaign start must be 'descent' or 'pre-descent'")
+        lo, hi = dd.mass_kg
+        if not 220.0 < lo <= hi < 465.0:
+            raise CampaignError(f"dispersions mass_kg {dd.mass_kg}: need 220 < min <= max < 465 "
+                                "(dry 210 kg, tanks 465 kg)")
+        return c
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> Campaign:
+        """From a YAML campaign file."""
+        import yaml
+
+        try:
+            data = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise CampaignError(f"cannot read campaign file {path}: {exc}") from exc
+        if not isinstance(data, dict):
+            raise CampaignError(f"campaign file {path} must hold a mapping")
+        return cls.from_mapping(data)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return asdict(self)
+
+
+# -- the nominal checkpoint, once per process ---------------------------------------------------
+_CHECKPOINTS: dict[tuple[str, int], Any] = {}
+
+
+def checkpoint(start: str, seed: int) -> Any:
+    """The nominal spacecraft a run starts from (built once per process)."""
+    key = (start, seed)
+    sc = _CHECKPOINTS.get(key)
+    if sc is None:
+        from onboard_sim.spacecraft import Spacecraft
+
+        sc = Spacecraft("pdi" if start == "descent" else "pre-descent", seed)
+        _CHECKPOINTS[key] = sc
+    return sc
+
+
+def run_seed(campaign_seed: int, index: int) -> np.random.SeedSequence:
+    """The seed sequence of run ``index``."""
+    return np.random.SeedSequence([int(campaign_seed), int(index)])
+
+
+def _ric(r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    rh = r / np.linalg.norm(r)
+    c = np.cross(r, v)
+    ch = c / np.linalg.norm(c)
+    return np.vstack([rh, np.cross(ch, rh), ch])
+
+
+def _small_rotation(rng: np.random.Generator, sigma_rad: float) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(rng.standard_normal(3) * sigma_rad).as_matrix()
+
+
+def disperse(sc: Any, rng: np.random.Generator, d: Dispersions) -> dict[str, Any]:
+    """Apply one draw of the dispersions to a spacecraft copy; returns the draw (inputs row).
+
+    Draw order (fixed, so runs repeat): position (3), velocity (3), attitude (3), rate (3), mass
+    (1), main thrust (1), RCT thrusts (16), Isp (1), IMU gyro (9), IMU accel (9), LLRF (2 × 3).
+    """
+    from onboard_sim.actuators import MainEngine, ThrusterBank
+    from onboard_sim.frames import q_from_rotvec, q_mul
+
+    veh = sc.vehicle
+    y = list(veh.y)
+    r, v = np.array(y[0:3]), np.array(y[3:6])
+    m = _ric(r, v)
+    dp = rng.standard_normal(3) * np.array(d.position_3sigma_ric_m) / 3.0
+    dv = rng.standard_normal(3) * np.array(d.velocity_3sigma_ric_mps) / 3.0
+    r2, v2 = r + m.T @ dp, v + m.T @ dv
+    att = rng.uniform(-1.0, 1.0, 3) * math.radians(d.attitude_uniform_deg)
+    rate = rng.uniform(-1.0, 1.0, 3) * math.radians(d.rate_uniform_dps)
+    dq = q_from_rotvec(tuple(float(x) for x in att))
+    q2 = q_mul(tuple(y[6:10]), dq)
+    w2 = tuple(y[10 + i] + float(rate[i]) for i in range(3))
+    veh.y = (*map(float, r2), *map(float, v2), *q2, *w2)
+    est = sc.fsw.estimator
+    est.q_BI = q_mul(est.q_BI, dq)          # the estimate moves with the truth
+    mass = float(rng.uniform(*d.mass_kg))
+    veh._use_propellant(veh.mass.mass_kg - mass)
+    veh.thrusters.propellant_available = veh.propellant_kg > 0.0
+    veh._update_mass_properties()
+    k_me = 1.0 + float(rng.standard_normal()) * d.main_thrust_3sigma / 3.0
+    k_rct = 1.0 + rng.standard_normal(veh.thrusters.n) * d.rct_thrust_3sigma / 3.0
+    k_isp = 1.0 + float(rng.standard_normal()) * d.isp_3sigma / 3.0
+    me = veh.main_engine
+    spec = replace(me.spec, thrust_n=me.spec.thrust_n * k_me, isp_s=me.spec.isp_s * k_isp)
+    new_me = MainEngine(spec)
+    new_me.failed_off, new_me.stuck_on = me.failed_off, me.stuck_on
+    veh.main_engine = new_me
+    old = veh.thrusters
+    specs = tuple(replace(s, thrust_n=s.thrust_n * float(k_rct[i]), isp_s=s.isp_s * k_isp)
+                  for i, s in enumerate(old.specs))
+    bank = ThrusterBank(specs, veh.mass.cm_B_m)
+    bank.pulse_model = old.pulse_model
+    bank.failed_off, bank.stuck_on = list(old.failed_off), list(old.stuck_on)
+    bank.propellant_available = old.propellant_available
+    veh.thrusters = bank
+    veh._apply_cm()
+    imu = veh.imu
+    sf, mis = d.imu_scale_factor_3sigma_ppm / 3.0e6, d.imu_misalignment_3sigma_urad / 3.0e6
+    errs = []
+    for _ in range(2):
+        x = rng.standard_normal(9)
+        s, mm = x[:3] * sf, x[3:] * mis
+        errs.append(((1.0 + s[0], mm[0], mm[1]), (mm[2], 1.0 + s[1], mm[3]),
+                     (mm[4], mm[5], 1.0 + s[2])))
+    imu.gyro_error = tuple(tuple(float(a) for a in row) for row in errs[0])
+    imu.accel_error = tuple(tuple(float(a) for a in row) for row in errs[1])
+    llrf_tilt = []
+    for u in veh.llrfs or ():
+        rot = _small_rotation(rng, math.radians(d.llrf_misalignment_3sigma_deg) / 3.0)
+        b = rot @ np.array(u._b_B)
+        u._b_B = tuple(float(x) for x in b / np.linalg.norm(b))
+        llrf_tilt.append(math.degrees(math.acos(min(1.0, float(np.trace(rot) - 1.0) / 2.0))))
+    return {"dr_ric_m": [float(x) for x in dp], "dv_ric_mps": [float(x) for x in dv],
+            "att_deg": [math.degrees(float(x)) for x in att],
+            "rate_dps": [math.degrees(float(x)) for x in rate], "mass_kg": mass,
+            "main_thrust_k": k_me, "rct_thrust_k_min": float(k_rct.min()),
+            "rct_thrust_k_max": float(k_rct.max()), "isp_k": k_isp, "llrf_tilt_deg": llrf_tilt}
+
+
+def prepare_run(campaign: Campaign, campaign_seed: int, index: int) -> tuple[Any, dict]:
+    """The dispersed spacecraft of run ``index`` (ready to fly) and its inputs."""
+    sc = copy.deepcopy(checkpoint(campaign.start, campaign.checkpoint_seed))
+    rng = np.random.Generator(np.random.PCG64(run_seed(campaign_seed, index)))
+    inputs = disperse(sc, rng, campaign.dispersions)
+    if campaign.start == "pre-descent":
+        from onboard_sim.descent_scenarios import fly_predescent
+
+        fly_predescent(sc)
+    return sc, inputs
+
+
+def evaluate(sc: Any, turn: dict[str, float] | None, landed: bool, c: Criteria) -> dict:
+    """Results of a flown run against the criteria."""
+    tr = sc.truth()
+    td = tr.get("touchdown") or {}
+    out: dict[str, Any] = {"landed": bool(landed and td)}
+    if td:
+        rates = td["rates_dps"]
+        out.update(v_vertical_mps=td["v_vertical_mps"], v_lateral_mps=td["v_lateral_mps"],
+                   rate_dps=math.sqrt(sum(w * w for w in rates)), east_m=td["east_m"],
+                   north_m=td["north_m"], miss_m=td["miss_m"], stable=td["stable"],
+                   tilt_deg=td["tilt_deg"], touchdown_s=td["t_ns"] * 1e-9)
+    out["prop_end_kg"] = tr["fuel_kg"]
+    if turn:
+        out.update(approach_end_prop_kg=turn["prop_kg"], approach_end_alt_m=turn["alt_m"])
+    fails = []
+    if not out["landed"]:
+        fails.append("no touchdown")
+    else:
+        if out["v_vertical_mps"] > c.touchdown_vertical_max_mps:
+            fails.append("vertical speed")
+        if out["v_lateral_mps"] > c.touchdown_lateral_max_mps:
+            fails.append("lateral speed")
+        if out["rate_dps"] > c.touchdown_rate_max_dps:
+            fails.append("body rate")
+        if out["miss_m"] > c.miss_max_m:
+            fails.append("dispersion")
+    if not turn:
+        fails.append("no Turn")
+    else:
+        if turn["prop_kg"] < c.approach_end_prop_min_kg:
+            fails.append("approach-end propellant")
+        if turn["alt_m"] < c.approach_end_alt_min_m:
+            fails.append("approach-end altitude")
+    out["success"] = not fails
+    out["failed_criteria"] = fails
+    return out
+
+
+def fly(sc: Any, max_s: float, step_cycles: int = 10) -> tuple[dict | None, bool]:
+    """Fly to LANDED (or ``max_s``); returns (state at the Turn, landed)."""
+    turn: dict[str, float] | None = None
+    end = sc.time_ns + int(max_s * 1e9)
+    step = step_cycles * sc.fsw_period_ns
+    while sc.time_ns < end:
+        for name, args in sc.advance(step):
+            if name == "DESCENT_PHASE" and args["phase"] == "TURN" and turn is None:
+                t = sc.truth()
+                turn = {"prop_kg": t["fuel_kg"], "alt_m": t["altitude_terrain_m"]}
+        if sc.mode == "LANDED" and sc.vehicle.truth()["landed"]:
+            return turn, True
+    return turn, False
+
+
+def run_one(campaign_dict: dict[str, Any], campaign_seed: int, index: int) -> dict[str, Any]:
+    """Run ``index`` of a campaign (what workers execute; arguments are picklable)."""
+    campaign = Campaign.from_mapping(campaign_dict)
+    sc, inputs = prepare_run(campaign, campaign_seed, index)
+    turn, landed = fly(sc, campaign.max_flight_s)
+    res = evaluate(sc, turn, landed, campaign.criteria)
+    return {"index": index, "seed": [int(campaign_seed), int(index)], **inputs, **res}
