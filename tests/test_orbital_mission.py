@@ -17,6 +17,8 @@ from groundops.packets import decode_tm, encode_tc
 from groundops.planner import od_from_truth, plan
 from onboard_sim.simulation import Simulation
 
+pytestmark = pytest.mark.timeout(600)  # long orbital flights; slow on a loaded machine
+
 D = load()
 R_MOON_M = 1_737_400.0
 

@@ -40,6 +40,25 @@ from .errors import CampaignError
 copyreg.pickle(memoryview, lambda m: (memoryview, (m.obj,)))
 
 
+def _register_cv2() -> None:
+    # The vision flight software holds an OpenCV ORB detector: copy it by its parameters.
+    try:
+        import cv2
+    except ImportError:  # pragma: no cover - opencv is a dependency
+        return
+    orb_type = type(cv2.ORB_create())
+
+    def reduce_orb(o: Any) -> tuple:
+        return (cv2.ORB_create, (o.getMaxFeatures(), o.getScaleFactor(), o.getNLevels(),
+                                 o.getEdgeThreshold(), o.getFirstLevel(), o.getWTA_K(),
+                                 int(o.getScoreType()), o.getPatchSize(), o.getFastThreshold()))
+
+    copyreg.pickle(orb_type, reduce_orb)
+
+
+_register_cv2()
+
+
 @dataclass(frozen=True)
 class Dispersions:
     """Dispersion settings (see the module docstring); 3σ values unless named otherwise."""
@@ -194,8 +213,13 @@ def disperse(sc: Any, rng: np.random.Generator, d: Dispersions) -> dict[str, Any
     q2 = q_mul(tuple(y[6:10]), dq)
     w2 = tuple(y[10 + i] + float(rate[i]) for i in range(3))
     veh.y = (*map(float, r2), *map(float, v2), *q2, *w2)
+    # The estimate and the IMU's last sample move with the truth: an initial attitude error
+    # the controller removes, not a knowledge error (and no spurious gyro increment).
     est = sc.fsw.estimator
-    est.q_BI = q_mul(est.q_BI, dq)          # the estimate moves with the truth
+    est.q_BI = q_mul(est.q_BI, dq)
+    if getattr(veh, "_imu_q_prev", None) is not None:
+        veh._imu_q_prev = q_mul(veh._imu_q_prev, dq)
+        veh._imu_w_prev = w2
     mass = float(rng.uniform(*d.mass_kg))
     veh._use_propellant(veh.mass.mass_kg - mass)
     veh.thrusters.propellant_available = veh.propellant_kg > 0.0

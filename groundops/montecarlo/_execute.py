@@ -84,7 +84,7 @@ def run_campaign(campaign: Campaign, *, runs: int, seed: int, out: Path,
     out.mkdir(parents=True, exist_ok=True)
     jsonl = out / "runs.jsonl"
     meta_path = out / "campaign.json"
-    meta = {"campaign": campaign.as_dict(), "seed": seed}
+    meta = json.loads(json.dumps({"campaign": campaign.as_dict(), "seed": seed}))
     done: dict[int, dict[str, Any]] = {}
     if jsonl.exists() and jsonl.stat().st_size:
         if not resume:

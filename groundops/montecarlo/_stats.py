@@ -74,6 +74,7 @@ def ellipses(east_m: np.ndarray, north_m: np.ndarray,
     order = np.argsort(w)[::-1]
     w, v = w[order], v[:, order]
     ang = math.degrees(math.atan2(v[1, 0], v[0, 0]))
+    ang = (ang + 90.0) % 180.0 - 90.0          # an axis, not a direction: (-90, 90]
     out = []
     for p in levels:
         k = mahalanobis_k(p)

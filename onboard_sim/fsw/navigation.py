@@ -115,6 +115,7 @@ class MoonModel:
                  reanchor_s: float = 60.0) -> None:
         self.epoch_ns = int(epoch_ns)
         self.reanchor_s = float(reanchor_s)
+        self._grid0_s = float(t_ref_s)
         self._anchor(float(t_ref_s))
         self.mu = GM_GRGM_M3_S2
         self.degree = int(degree)
@@ -156,8 +157,10 @@ class MoonModel:
         if t_s == self._cache_t:
             return self._cache_m
         if abs(t_s - self.t_ref_s) > self.reanchor_s:
-            self._anchor(t_s)
-            return self.m0
+            # Anchors on a fixed grid from the first one, so the orientation does not depend on
+            # who asked first (telemetry or the navigation): runs repeat bit for bit.
+            n = round((t_s - self._grid0_s) / self.reanchor_s)
+            self._anchor(self._grid0_s + n * self.reanchor_s)
         a = W_RATE_RAD_S * (t_s - self.t_ref_s)
         c, s = math.cos(a), math.sin(a)
         r0, r1, r2 = self._me0

@@ -1,0 +1,118 @@
+"""Descent Monte Carlo (groundops.montecarlo): ellipse statistics against the χ² closed form,
+campaign reproducibility (same seed, resume, local workers vs a local Dask cluster), a run rerun
+alone as a rehearsal giving the campaign's result bit for bit, and the output folder."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from groundops.montecarlo.api import (
+    Campaign,
+    CampaignError,
+    binomial_check,
+    ellipses,
+    mahalanobis_k,
+    rerun,
+    run_campaign,
+)
+
+pytestmark = pytest.mark.timeout(900)
+
+
+def test_mahalanobis_radii_are_the_chi2_2_contours() -> None:
+    """k = √(−2 ln(1 − p)): 1.515 (68.27 %), 2.448 (95.0 %), 2.486 (95.45 %), 3.439 (99.73 %)."""
+    assert mahalanobis_k(0.6827) == pytest.approx(1.515, abs=1e-3)
+    assert mahalanobis_k(0.95) == pytest.approx(2.448, abs=1e-3)
+    assert mahalanobis_k(0.9545) == pytest.approx(2.486, abs=1e-3)
+    assert mahalanobis_k(0.9973) == pytest.approx(3.439, abs=1e-3)
+    with pytest.raises(ValueError):
+        mahalanobis_k(1.0)
+
+
+def test_empirical_fraction_inside_each_ellipse_matches_its_probability() -> None:
+    """5000 correlated Gaussian landings (fixed seed): the fraction inside each sample-covariance
+    ellipse is within the binomial tolerance of its probability, and a 1/2/3-σ scaling would
+    fail at 68.27 % and 95.45 %."""
+    rng = np.random.default_rng(11)
+    cov = np.array([[120.0 ** 2, 0.6 * 120 * 60], [0.6 * 120 * 60, 60.0 ** 2]])
+    pts = rng.multivariate_normal([40.0, -25.0], cov, size=5000)
+    ells, c = ellipses(pts[:, 0], pts[:, 1])
+    for el in ells:
+        inside = int(el.contains(pts[:, 0], pts[:, 1], c).sum())
+        ok, tol = binomial_check(inside, len(pts), el.p)
+        assert ok, (el.p, inside / len(pts), tol)
+    # the naive scaling by 1 and 2 standard deviations covers only 39 % and 86 %
+    d = pts - pts.mean(axis=0)
+    m2 = np.einsum("ij,jk,ik->i", d, np.linalg.inv(c), d)
+    for k, p in ((1.0, 0.6827), (2.0, 0.9545)):
+        assert not binomial_check(int((m2 <= k * k).sum()), len(pts), p)[0]
+    # the major axis follows the correlation
+    assert 0.0 < ells[0].angle_deg < 45.0
+    assert ells[2].semi_axes_m[0] == pytest.approx(
+        mahalanobis_k(0.9973) / mahalanobis_k(0.6827) * ells[0].semi_axes_m[0], rel=1e-12)
+
+
+SHORT = Campaign.from_mapping({"max_flight_s": 40.0})
+"""Runs cut after 40 s of flight: enough to compare trajectories, cheap enough for CI."""
+
+
+def _rows(out: Path) -> list[dict]:
+    return sorted((json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines()),
+                  key=lambda r: r["index"])
+
+
+def test_same_seed_same_table_resume_and_dask(tmp_path: Path) -> None:
+    a = run_campaign(SHORT, runs=3, seed=5, out=tmp_path / "a", workers=1, progress=False)
+    assert a["runs"] == 3 and (tmp_path / "a" / "runs.csv").exists()
+    # interrupted after one run, then resumed: the same table
+    run_campaign(SHORT, runs=1, seed=5, out=tmp_path / "b", workers=1, progress=False)
+    with pytest.raises(CampaignError, match="--resume"):
+        run_campaign(SHORT, runs=3, seed=5, out=tmp_path / "b", workers=1, progress=False)
+    run_campaign(SHORT, runs=3, seed=5, out=tmp_path / "b", workers=1, progress=False,
+                 resume=True)
+    ra, rb = _rows(tmp_path / "a"), _rows(tmp_path / "b")
+    assert ra == rb
+    assert len({json.dumps(r["dr_ric_m"]) for r in ra}) == 3     # three different draws
+    with pytest.raises(CampaignError, match="other settings or seed"):
+        run_campaign(SHORT, runs=3, seed=6, out=tmp_path / "b", resume=True, progress=False)
+    # a local Dask cluster (worker processes on loopback) gives the same table
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster, Client(cluster):
+        run_campaign(SHORT, runs=3, seed=5, out=tmp_path / "d",
+                     dask_address=cluster.scheduler_address, progress=False)
+    assert _rows(tmp_path / "d") == ra
+
+
+def test_a_run_rerun_alone_as_a_rehearsal_is_bit_identical(tmp_path: Path) -> None:
+    """Run 0 flown to touchdown in the campaign, then alone through the lockstep rehearsal
+    (TM through the ground, an MCAP file): the same touchdown to the last bit."""
+    c = Campaign()
+    s = run_campaign(c, runs=1, seed=2, out=tmp_path / "c", workers=1, progress=False)
+    row = _rows(tmp_path / "c")[0]
+    again = rerun(c, 2, 0, tmp_path / "c")
+    for k in ("v_vertical_mps", "v_lateral_mps", "rate_dps", "east_m", "north_m", "miss_m",
+              "touchdown_s", "prop_end_kg", "approach_end_prop_kg", "approach_end_alt_m",
+              "success"):
+        assert again[k] == row[k], k
+    assert Path(again["archive"]).exists() and Path(again["archive"]).stat().st_size > 100_000
+    for f in ("runs.csv", "summary.json", "dispersion.png", "touchdown.png", "propellant.png"):
+        assert (tmp_path / "c" / f).stat().st_size > 0
+    summary = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert summary["runs"] == 1 and "worst" in summary and s["success_rate"] in (0.0, 1.0)
+    assert row["landed"] and row["v_vertical_mps"] < 1.5 and math.isfinite(row["miss_m"])
+
+
+def test_campaign_file_errors_are_named() -> None:
+    with pytest.raises(CampaignError, match="unknown key"):
+        Campaign.from_mapping({"dispersions": {"mass": [1, 2]}})
+    with pytest.raises(CampaignError, match="mass_kg"):
+        Campaign.from_mapping({"dispersions": {"mass_kg": [100, 200]}})
+    with pytest.raises(CampaignError, match="start"):
+        Campaign.from_mapping({"start": "orbit"})
