@@ -24,6 +24,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, Field
 from starlette.concurrency import run_in_threadpool
 
+from ._console_api import console_router
 from ._procedures_api import ProcedureManager, procedures_router
 from .auth import Authenticator, User, login_router, role_allows
 from .authority import AuthorityDenied
@@ -185,6 +186,7 @@ def create_app(config: ServerConfig) -> FastAPI:
 
     app.include_router(procedures_router(auth, ground_of,
                                          lambda request: request.app.state.procedures))
+    app.include_router(console_router(auth, ground_of, view=config.view))
 
     @app.exception_handler(ArgumentError)
     async def _argument_error(_request: Request, exc: ArgumentError) -> JSONResponse:

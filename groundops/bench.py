@@ -280,6 +280,10 @@ def run(name: str, *, seconds: float | None = None, count: int = 200) -> Iterato
         yield from bench_tc(count)
     elif name == "descent":
         yield from bench_descent()
+    elif name == "console":
+        from ._bench_console import bench_console
+
+        yield from bench_console(seconds=seconds or 10.0)
     elif name == "montecarlo":
         from .montecarlo._cli import bench_montecarlo
 

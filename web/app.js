@@ -1,532 +1,24 @@
 /**
- * groundops web console: the first live page (telemetry, events, alarms, commanding).
+ * groundops web console: the page's entry module. Header, telemetry table, events, alarms,
+ * commanding, session and tabs live here; overview.js (mode graph, key parameters, authority),
+ * plots.js, procedures.js, conductor.js and replay.js add the other views. core.js holds the
+ * model, the stream and the helpers every view shares.
  *
- * Contract: docs/api.md (HTTP under /api, WebSocket /api/stream). Times on the wire are integer
- * nanoseconds since the Unix epoch; they are shown in UTC. JSON numbers lose precision past 2^53,
- * so a ns stamp keeps about 256 ns resolution here, which is far below the millisecond display.
- *
- * One ES module in small sections, each with a narrow interface so a later issue can move it to
- * its own file under web/ unchanged:
- *   util     DOM and formatting helpers
- *   bus      publish/subscribe hub; every WebSocket message is re-published as `msg:<type>`
- *   api      fetch wrapper: bearer token, JSON errors as ApiError, 401 sends you back to login
- *   model    live state (parameters, link, events, alarms, commands, clock) fed by the stream
- *   stream   WebSocket with reconnect/backoff and a heartbeat watchdog
- *   views    header, telemetry, events, alarms, commanding, session
- * Unknown message types and missing fields are ignored, never fatal.
+ * Rendering rule: a message only changes the model and marks things dirty; DOM writes happen
+ * at most once per animation frame per view, and only for what changed (never a whole table
+ * per packet).
  */
 
-// ============================================================================================
-// util
-// ============================================================================================
-
-const $ = (sel, root = document) => root.querySelector(sel);
-
-/** Create an element. props: class, text, dataset, title, on<event>, checked/value/…; rest → attributes. */
-function h(tag, props = {}, ...children) {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(props || {})) {
-    if (v === undefined || v === null || v === false) continue;
-    if (k === 'class') e.className = v;
-    else if (k === 'text') e.textContent = String(v);
-    else if (k === 'dataset') for (const [dk, dv] of Object.entries(v)) { if (dv != null) e.dataset[dk] = String(dv); }
-    else if (k.startsWith('on') && typeof v === 'function') e.addEventListener(k.slice(2), v);
-    else if (['checked', 'value', 'disabled', 'hidden', 'selected'].includes(k)) e[k] = v;
-    else e.setAttribute(k, v === true ? '' : String(v));
-  }
-  for (const c of children.flat()) {
-    if (c === null || c === undefined || c === false) continue;
-    e.append(c instanceof Node ? c : String(c));
-  }
-  return e;
-}
-
-const pad = (n, w = 2) => String(n).padStart(w, '0');
-const isNum = (x) => typeof x === 'number' && Number.isFinite(x);
-
-/** ns since epoch (number or numeric string) → ms since epoch, NaN if absent. */
-function nsToMs(ns) {
-  if (ns === null || ns === undefined || ns === '') return NaN;
-  const n = Number(ns);
-  return Number.isFinite(n) ? n / 1e6 : NaN;
-}
-
-/** UTC text from ns: "YYYY-MM-DD HH:MM:SS.mmm" (or only the time of day). "—" if absent. */
-function fmtUtc(ns, withDate = true) {
-  return fmtUtcMs(nsToMs(ns), withDate);
-}
-
-function fmtUtcMs(ms, withDate = true) {
-  if (!Number.isFinite(ms)) return '—';
-  const d = new Date(ms);
-  if (Number.isNaN(d.getTime())) return '—';
-  const t = `${pad(d.getUTCHours())}:${pad(d.getUTCMinutes())}:${pad(d.getUTCSeconds())}.${pad(d.getUTCMilliseconds(), 3)}`;
-  return withDate ? `${d.getUTCFullYear()}-${pad(d.getUTCMonth() + 1)}-${pad(d.getUTCDate())} ${t}` : t;
-}
-
-/** Day of year (UTC, 1-based) of a ns stamp, as operations usually quote it. */
-function fmtDoy(ns) {
-  const ms = nsToMs(ns);
-  if (!Number.isFinite(ms)) return '';
-  const d = new Date(ms);
-  const doy = Math.floor((ms - Date.UTC(d.getUTCFullYear(), 0, 1)) / 86400000) + 1;
-  return `DOY ${pad(doy, 3)}`;
-}
-
-/** Elapsed ms → "m:ss" or "h:mm:ss". */
-function fmtDuration(ms) {
-  if (!Number.isFinite(ms) || ms < 0) return '';
-  const s = Math.floor(ms / 1000);
-  const hh = Math.floor(s / 3600);
-  const mm = Math.floor(s / 60) % 60;
-  return hh ? `${hh}:${pad(mm)}:${pad(s % 60)}` : `${mm}:${pad(s % 60)}`;
-}
-
-const INT_TYPE = /^(u?int\d*|integer|int|long|short|byte|[ui]\d+|enum)$/i;
-const FLOAT_TYPE = /^(float\d*|double|real|number|f\d+|decimal)$/i;
-
-/**
- * A number for display. Integers as they are. Typed floats keep 6 significant digits with trailing
- * zeros, so a live column does not jitter in width; untyped numbers (arguments, limits) are trimmed.
- * Large values (positions in m, pressures in Pa) stay fixed-point: 1837400.0 reads better than 1.8374e+6.
- */
-function fmtNumber(x, type) {
-  if (!Number.isFinite(x)) return String(x);
-  const typedFloat = FLOAT_TYPE.test(String(type || ''));
-  if (Number.isInteger(x) && !typedFloat) return String(x);
-  const a = Math.abs(x);
-  let text;
-  if (a !== 0 && (a < 1e-3 || a >= 1e12)) text = x.toExponential(4);
-  else if (a >= 1e5) text = x.toFixed(1);
-  else text = x.toPrecision(6);
-  return typedFloat ? text : String(Number(text));
-}
-
-/** Any telemetry value (number, bool, string, array, object, null) → display text. */
-function fmtValue(v, type) {
-  if (v === null || v === undefined) return '—';
-  if (typeof v === 'number') return fmtNumber(v, type);
-  if (typeof v === 'boolean') return v ? 'TRUE' : 'FALSE';
-  if (typeof v === 'string') return v;
-  if (Array.isArray(v)) return `[${v.map((x) => fmtValue(x, type)).join(', ')}]`;
-  try { return JSON.stringify(v); } catch { return String(v); }
-}
-
-/** Short "k=v, k=v" text of command or event arguments. */
-function fmtArgs(args) {
-  if (!args || typeof args !== 'object') return '';
-  return Object.entries(args).map(([k, v]) => `${k}=${typeof v === 'number' ? String(v) : fmtValue(v)}`).join(', ');
-}
-
-// ============================================================================================
-// bus
-// ============================================================================================
-
-const bus = new EventTarget();
-
-/** Subscribe to a bus topic; a throwing handler is logged and never breaks the others. */
-function on(topic, fn) {
-  bus.addEventListener(topic, (e) => {
-    try { fn(e.detail); } catch (err) { console.error(`handler for ${topic} failed`, err); }
-  });
-}
-const emit = (topic, detail) => bus.dispatchEvent(new CustomEvent(topic, { detail }));
-
-// ============================================================================================
-// session + api
-// ============================================================================================
-
-const SESSION_KEY = 'groundops.session';
-
-/** The logged-in user: {token, user, role, expires_at (unix s)} or null. Kept in sessionStorage. */
-const session = {
-  current: null,
-  load() {
-    try { this.current = JSON.parse(sessionStorage.getItem(SESSION_KEY) || 'null'); } catch { this.current = null; }
-    if (this.current && typeof this.current.token !== 'string') this.current = null;
-    return this.current;
-  },
-  save(s) { this.current = s; sessionStorage.setItem(SESSION_KEY, JSON.stringify(s)); },
-  clear() { this.current = null; sessionStorage.removeItem(SESSION_KEY); },
-  get token() { return this.current?.token ?? null; },
-  get user() { return this.current?.user ?? null; },
-  get role() { return this.current?.role ?? null; },
-};
-
-class ApiError extends Error {
-  /** status 0 means the server could not be reached. detail is the parsed `detail` field. */
-  constructor(status, detail, message) {
-    super(message);
-    this.status = status;
-    this.detail = detail;
-  }
-}
-
-/** Message a person can act on from an error body ({detail: str | {message,…} | [{msg}]}). */
-function detailMessage(body) {
-  const d = body && typeof body === 'object' && 'detail' in body ? body.detail : body;
-  if (d == null) return '';
-  if (typeof d === 'string') return d;
-  if (Array.isArray(d)) return d.map((x) => (x && x.msg ? `${(x.loc || []).join('.')}: ${x.msg}` : fmtValue(x))).join('; ');
-  if (typeof d === 'object') return d.message ? String(d.message) : fmtValue(d);
-  return String(d);
-}
-
-/** JSON request to the ground server. Throws ApiError; a 401 also ends the session. */
-async function api(method, path, body) {
-  const headers = { Accept: 'application/json' };
-  if (body !== undefined) headers['Content-Type'] = 'application/json';
-  if (session.token) headers.Authorization = `Bearer ${session.token}`;
-  let resp;
-  try {
-    resp = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
-  } catch (e) {
-    throw new ApiError(0, null, `Cannot reach the ground server (${e.message}). Check that groundops is running.`);
-  }
-  const text = await resp.text();
-  let data = null;
-  if (text) { try { data = JSON.parse(text); } catch { data = text; } }
-  if (!resp.ok) {
-    const msg = detailMessage(data) || `${resp.status} ${resp.statusText}`;
-    const err = new ApiError(resp.status, data && typeof data === 'object' ? data.detail : data, msg);
-    if (resp.status === 401 && path !== '/api/login') emit('session:expired', msg);
-    throw err;
-  }
-  return data;
-}
-
-// ============================================================================================
-// model: the live state, updated from the stream, announcing changes on the bus
-// ============================================================================================
-
-const STALE_DEFAULT_MS = 30000;  // before a packet's period is known (two receptions)
-const STALE_MIN_MS = 3000;
-const STALE_PERIODS = 3.5;       // missed periods before a value is greyed
-const EVENT_KEEP = 1000;
-const COMMAND_KEEP = 300;
-
-const model = {
-  config: {},
-  /** name → {name, packet, unit, type, description, value, raw, obt_ns, ground_ns, limit, stale, t_ms, srvStale} */
-  params: new Map(),
-  /** packet → {last_ms, period_ms} from successive TM reception times */
-  packets: new Map(),
-  link: {},
-  tmSinceLink: 0,     // TM messages since the last link figures, to keep the count live between them
-  lastObtNs: null,
-  events: [],         // newest first
-  eventIds: new Set(),
-  alarms: new Map(),  // id → alarm
-  commands: new Map(),  // id → command record
-  catalogue: [],
-  clock: { offsetMs: 0, lastHeartbeatPerf: null, haveServerTime: false },
-
-  /** Best estimate of the server's ground time, ms since epoch. */
-  groundNowMs() { return Date.now() + this.clock.offsetMs; },
-
-  reset() {
-    this.params.clear(); this.packets.clear(); this.link = {}; this.tmSinceLink = 0;
-    this.lastObtNs = null; this.events = []; this.eventIds.clear(); this.alarms.clear();
-    this.commands.clear();
-  },
-
-  setParams(list) {
-    this.params.clear();
-    for (const p of Array.isArray(list) ? list : []) {
-      if (!p || typeof p.name !== 'string') continue;
-      const t = nsToMs(p.ground_ns);
-      this.params.set(p.name, { ...p, limit: p.limit ?? null, t_ms: t, srvStale: p.stale === true, live: false });
-    }
-    this.recomputeStale();
-    emit('params:structure');
-  },
-
-  applyTm(m) {
-    const params = m.params && typeof m.params === 'object' ? m.params : {};
-    const tMs = Number.isFinite(nsToMs(m.ground_ns)) ? nsToMs(m.ground_ns) : this.groundNowMs();
-    if (m.packet != null) {
-      const pk = this.packets.get(m.packet) || { last_ms: null, period_ms: null };
-      if (pk.last_ms != null && tMs > pk.last_ms) {
-        const dt = Math.min(Math.max(tMs - pk.last_ms, 20), 120000);
-        // EWMA so one decimated or late packet does not swing the staleness threshold.
-        pk.period_ms = pk.period_ms == null ? dt : 0.8 * pk.period_ms + 0.2 * dt;
-      }
-      pk.last_ms = tMs;
-      this.packets.set(m.packet, pk);
-    }
-    const changed = [];
-    let added = false;
-    for (const [name, pv] of Object.entries(params)) {
-      let rec = this.params.get(name);
-      if (!rec) {
-        rec = { name, packet: m.packet ?? null, unit: '', type: '', description: '', limit: null };
-        this.params.set(name, rec);
-        added = true;
-      }
-      if (pv !== null && typeof pv === 'object' && !Array.isArray(pv)) {
-        if ('value' in pv) rec.value = pv.value;
-        if ('limit' in pv) rec.limit = pv.limit ?? null;
-        if ('raw' in pv) rec.raw = pv.raw;
-        rec.srvStale = pv.stale === true;
-      } else {
-        rec.value = pv;   // tolerate a bare value
-        rec.srvStale = false;
-      }
-      if (m.packet != null) rec.packet = rec.packet ?? m.packet;
-      if (m.obt_ns != null) rec.obt_ns = m.obt_ns;
-      if (m.ground_ns != null) rec.ground_ns = m.ground_ns;
-      rec.t_ms = tMs;
-      rec.live = true;
-      rec.stale = rec.srvStale;
-      changed.push(name);
-    }
-    if (m.obt_ns != null) this.lastObtNs = m.obt_ns;
-    this.tmSinceLink += 1;
-    if (added) emit('params:structure');
-    emit('params:changed', changed);
-    emit('tm:counted');
-  },
-
-  /** Grey out values not refreshed within a few periods of their packet (30 s until the period is known). */
-  recomputeStale() {
-    const now = this.groundNowMs();
-    const changed = [];
-    for (const rec of this.params.values()) {
-      let stale;
-      if (!Number.isFinite(rec.t_ms)) stale = true;
-      else if (!rec.live && rec.srvStale) stale = true;
-      else {
-        const pk = this.packets.get(rec.packet);
-        const limit = pk?.period_ms ? Math.max(STALE_MIN_MS, STALE_PERIODS * pk.period_ms) : STALE_DEFAULT_MS;
-        stale = rec.srvStale || now - rec.t_ms > limit;
-      }
-      if (stale !== rec.stale) { rec.stale = stale; changed.push(rec.name); }
-    }
-    if (changed.length) emit('params:changed', changed);
-  },
-
-  setLink(l) {
-    if (!l || typeof l !== 'object') return;
-    const { type, ...rest } = l;
-    this.link = { ...this.link, ...rest };
-    if ('tm_packets' in rest) this.tmSinceLink = 0;
-    emit('link:changed', this.link);
-  },
-
-  setEvents(list) {
-    this.events = [];
-    this.eventIds.clear();
-    const arr = (Array.isArray(list) ? list : []).filter((e) => e && typeof e === 'object');
-    arr.sort((a, b) => eventTime(b) - eventTime(a));
-    for (const e of arr.slice(0, EVENT_KEEP)) { this.events.push(e); if (e.id != null) this.eventIds.add(e.id); }
-    emit('events:reset', this.events);
-  },
-
-  addEvent(e) {
-    if (!e || typeof e !== 'object') return;
-    if (e.id != null) {
-      if (this.eventIds.has(e.id)) return;
-      this.eventIds.add(e.id);
-    }
-    this.events.unshift(e);
-    if (this.events.length > EVENT_KEEP) {
-      const old = this.events.pop();
-      if (old.id != null) this.eventIds.delete(old.id);
-    }
-    emit('events:added', e);
-  },
-
-  setAlarms(list) {
-    this.alarms.clear();
-    for (const a of Array.isArray(list) ? list : []) if (a && a.id != null) this.alarms.set(String(a.id), a);
-    emit('alarms:changed');
-  },
-
-  upsertAlarm(a) {
-    if (!a || a.id == null) return;
-    const { type, ...rest } = a;
-    const key = String(a.id);
-    this.alarms.set(key, { ...(this.alarms.get(key) || {}), ...rest });
-    emit('alarms:changed');
-  },
-
-  /** Keep whichever copy of a command record has progressed further (WS and POST reply race). */
-  upsertCommand(r) {
-    if (!r || r.id == null) return null;
-    const { type, ...rec } = r;
-    const key = String(rec.id);
-    const old = this.commands.get(key);
-    if (old && progress(old) > progress(rec)) return old;
-    this.commands.set(key, { ...(old || {}), ...rec });
-    if (this.commands.size > COMMAND_KEEP) {
-      const oldest = [...this.commands.values()].sort(byCommandTime)[this.commands.size - 1];
-      this.commands.delete(String(oldest.id));
-    }
-    emit('command:updated', this.commands.get(key));
-    return this.commands.get(key);
-  },
-
-  heartbeat(m) {
-    const ms = nsToMs(m.ground_ns);
-    if (Number.isFinite(ms)) {
-      this.clock.offsetMs = ms - Date.now();
-      this.clock.haveServerTime = true;
-    }
-    this.clock.lastHeartbeatPerf = performance.now();
-    if (m.link && typeof m.link === 'object') this.setLink(m.link);   // live packet and gap counts
-    emit('heartbeat', m);
-  },
-};
-
-function eventTime(e) {
-  const g = nsToMs(e.ground_ns);
-  if (Number.isFinite(g)) return g;
-  const o = nsToMs(e.obt_ns);
-  return Number.isFinite(o) ? o : 0;
-}
-
-/** How far a command record has got: settled stages count double so ok beats pending. */
-function progress(r) {
-  const st = Array.isArray(r.stages) ? r.stages : [];
-  return st.reduce((n, s) => n + (s && s.status && s.status !== 'pending' ? 2 : 1), 0);
-}
-
-function commandTime(r) {
-  const st = Array.isArray(r.stages) ? r.stages : [];
-  const t = nsToMs(st[0]?.ground_ns);
-  return Number.isFinite(t) ? t : 0;
-}
-
-/** Newest first, by queued time, then by id. */
-function byCommandTime(a, b) {
-  const d = commandTime(b) - commandTime(a);
-  if (d) return d;
-  const na = Number(a.id); const nb = Number(b.id);
-  if (Number.isFinite(na) && Number.isFinite(nb)) return nb - na;
-  return String(b.id).localeCompare(String(a.id));
-}
-
-/** Route one WebSocket message into the model; unknown types only go to the bus. */
-function handleMessage(m) {
-  switch (m.type) {
-    case 'snapshot': applySnapshot(m); break;
-    case 'tm': model.applyTm(m); break;
-    case 'event': { const { type, ...e } = m; model.addEvent(e); break; }
-    case 'alarm': model.upsertAlarm(m); break;
-    case 'command': model.upsertCommand(m); break;
-    case 'link': model.setLink(m); break;
-    case 'heartbeat': model.heartbeat(m); break;
-    default: break;
-  }
-  if (typeof m.type === 'string') emit(`msg:${m.type}`, m);
-}
-
-/** A snapshot replaces the state; any part the server left out is fetched over HTTP instead. */
-function applySnapshot(m) {
-  const fallback = (path, apply) => api('GET', path).then(apply).catch((e) => console.warn(path, e.message));
-  if (Array.isArray(m.parameters)) model.setParams(m.parameters);
-  else fallback('/api/parameters', (l) => model.setParams(l));
-  if (Array.isArray(m.events)) model.setEvents(m.events);
-  else fallback('/api/events?limit=200', (l) => model.setEvents(l));
-  if (Array.isArray(m.alarms)) model.setAlarms(m.alarms);
-  else fallback('/api/alarms', (l) => model.setAlarms(l));
-  if (Array.isArray(m.commands)) for (const r of m.commands) model.upsertCommand(r);
-  if (m.link && typeof m.link === 'object') model.setLink(m.link);
-  else fallback('/api/link', (l) => model.setLink(l));
-}
-
-// ============================================================================================
-// stream: WebSocket with reconnect, exponential backoff and a heartbeat watchdog
-// ============================================================================================
-
-const BACKOFF_FIRST_MS = 500;
-const BACKOFF_MAX_MS = 10000;
-const SILENCE_MS = 5000;   // no message at all (heartbeats are 1 s) → assume the socket is dead
-
-const stream = {
-  ws: null,
-  stopped: true,
-  attempt: 0,
-  retryTimer: null,
-  watchdog: null,
-  lastMsgPerf: 0,
-  retryAtPerf: null,
-  state: 'stopped',   // stopped | connecting | open | waiting
-
-  start() {
-    this.stopped = false;
-    this.attempt = 0;
-    clearInterval(this.watchdog);
-    this.watchdog = setInterval(() => this.checkSilence(), 1000);
-    this.connect();
-  },
-
-  stop() {
-    this.stopped = true;
-    clearTimeout(this.retryTimer);
-    clearInterval(this.watchdog);
-    this.drop();
-    this.setState('stopped');
-  },
-
-  url() {
-    const proto = location.protocol === 'https:' ? 'wss' : 'ws';
-    return `${proto}://${location.host}/api/stream?token=${encodeURIComponent(session.token || '')}`;
-  },
-
-  connect() {
-    if (this.stopped) return;
-    let ws;
-    try { ws = new WebSocket(this.url()); } catch (e) { this.reconnectLater(); return; }
-    this.ws = ws;
-    this.lastMsgPerf = performance.now();
-    model.clock.lastHeartbeatPerf = null;   // the heartbeat indicator speaks for this connection only
-    this.setState('connecting');
-    ws.onopen = () => { if (this.ws === ws) { this.lastMsgPerf = performance.now(); this.setState('open'); } };
-    ws.onmessage = (ev) => {
-      if (this.ws !== ws) return;
-      this.lastMsgPerf = performance.now();
-      let m;
-      try { m = JSON.parse(ev.data); } catch { return; }
-      if (!m || typeof m !== 'object' || Array.isArray(m)) return;
-      if (m.type === 'snapshot') this.attempt = 0;   // a full snapshot means the server really accepted us
-      try { handleMessage(m); } catch (err) { console.error('message handling failed', m.type, err); }
-    };
-    ws.onerror = () => {};   // a close event always follows
-    ws.onclose = () => { if (this.ws === ws) { this.ws = null; this.reconnectLater(); } };
-  },
-
-  drop() {
-    const ws = this.ws;
-    this.ws = null;
-    if (ws) { ws.onclose = null; ws.onmessage = null; try { ws.close(1000); } catch { /* already closed */ } }
-  },
-
-  checkSilence() {
-    if (this.stopped || !this.ws) return;
-    // Open but silent, or an upgrade that never completes: both count as a dead connection.
-    const limit = this.state === 'open' ? SILENCE_MS : 2 * SILENCE_MS;
-    if (performance.now() - this.lastMsgPerf > limit) { this.drop(); this.reconnectLater(); }
-  },
-
-  async reconnectLater() {
-    if (this.stopped) return;
-    this.retryAtPerf = null;
-    this.setState('waiting');
-    // The browser hides the HTTP status of a refused upgrade: ask /api/me whether the token is still good.
-    try { await api('GET', '/api/me'); } catch (e) { if (e.status === 401 || this.stopped) return; }
-    if (this.stopped) return;
-    const base = Math.min(BACKOFF_MAX_MS, BACKOFF_FIRST_MS * 2 ** this.attempt);
-    const delay = base * (0.8 + 0.4 * Math.random());   // jitter so many consoles do not reconnect in step
-    this.attempt += 1;
-    this.retryAtPerf = performance.now() + delay;
-    clearTimeout(this.retryTimer);
-    this.retryTimer = setTimeout(() => this.connect(), delay);
-    this.setState('waiting');
-  },
-
-  setState(s) { this.state = s; emit('stream:state', s); },
-};
+import {
+  $, h, isNum, nsToMs, fmtUtc, fmtUtcMs, fmtDoy, fmtDuration, fmtNumber, fmtValue, fmtArgs,
+  INT_TYPE, FLOAT_TYPE, bus, on, emit, session, ApiError, api, model, byCommandTime, handleMessage,
+  stream, benchDrawn,
+} from './core.js';
+import { overviewView } from './overview.js';
+import { plotsView, decimate } from './plots.js';
+import { proceduresView } from './procedures.js';
+import { conductorView } from './conductor.js';
+import { replayView } from './replay.js';
 
 // ============================================================================================
 // telemetry helpers: which parameters are the mode, the attitude quaternion and the body rates
@@ -573,7 +65,9 @@ function attitudeLayout() {
   const fromConfig = (names, n) => {
     if (!Array.isArray(names) || !names.length) return null;
     const list = Array.isArray(names[0]) ? names : [names];
-    return list.map((ns) => ({ label: ns.length === 1 ? ns[0] : String(ns[0]).replace(/[_.]?[a-z0-9]$/i, ''), names: ns, array: ns.length === 1 }))
+    // q_BI_w … q_BI_z → "q_BI"; rate_x_dps … rate_z_dps → "rate_dps" (the component dropped).
+    const label = (ns) => (ns.length === 1 ? ns[0] : String(ns[0]).replace(/[_.](w|x|y|z|[0-3])(?=[_.]|$)/i, ''));
+    return list.map((ns) => ({ label: label(ns), names: ns, array: ns.length === 1 }))
       .filter((g) => g.names.length === 1 || g.names.length === n);
   };
   return {
@@ -612,10 +106,20 @@ const headerView = {
 
   init() {
     on('link:changed', () => this.renderLink());
-    on('tm:counted', () => this.renderCounts());
+    // Packet counts change with every packet: written once per frame, not per message.
+    on('tm:counted', () => {
+      if (this.countsPending) return;
+      this.countsPending = true;
+      requestAnimationFrame(() => { this.countsPending = false; this.renderCounts(); });
+    });
     on('params:structure', () => { this.modeParam = findModeParam(); this.renderMode(); });
-    on('params:changed', (names) => { if (this.modeParam && names.includes(this.modeParam)) this.renderMode(); });
+    on('params:changed', (names) => {
+      if (this.modeParam && names.includes(this.modeParam)) this.renderMode();
+      if (names.includes('descent_phase')) this.renderPhase();
+    });
     on('alarms:changed', () => this.renderAlarmCount());
+    on('authority:changed', () => this.renderAuthority());
+    on('replay:state', () => this.renderReplay());
     on('stream:state', () => this.renderConn());
     on('heartbeat', () => this.renderConn());
     // Clocks and ages tick locally; the OBT waits for TM so a frozen vehicle clock shows as frozen.
@@ -636,6 +140,30 @@ const headerView = {
     }
     this.renderLinkSince();
     this.renderConn();
+    // Shelves expire on the clock, not on a message.
+    if (model.alarms.size) this.renderAlarmCount();
+  },
+
+  renderAuthority() {
+    const el = $('#authority');
+    const hd = model.authority?.holder;
+    if (!hd) {
+      el.textContent = 'open';
+      el.dataset.kind = 'none';
+      el.title = 'Nobody holds command authority: every operator and flight director may command.';
+      return;
+    }
+    el.dataset.kind = hd.kind || 'user';
+    el.textContent = hd.kind === 'procedure' ? `procedure ${hd.name} (${hd.user})` : `${hd.user}`;
+    const consent = Array.isArray(hd.consent) && hd.consent.length ? `; consented: ${hd.consent.join(', ')}` : '';
+    el.title = `Held by ${hd.kind === 'procedure' ? `procedure run ${hd.name} started by ${hd.user}` : hd.user} since ${fmtUtc(hd.since_ns)} UTC${consent}`;
+  },
+
+  renderReplay() {
+    const r = model.replay;
+    $('#replay-badge').hidden = !r;
+    $('#ground-time-label').textContent = r ? 'Replay time (UTC)' : 'Ground time (UTC)';
+    document.body.classList.toggle('replaying', !!r);
   },
 
   renderLink() {
@@ -657,7 +185,9 @@ const headerView = {
   renderCounts() {
     const l = model.link;
     const pk = isNum(l.tm_packets) ? l.tm_packets + model.tmSinceLink : null;
-    $('#tm-packets').textContent = pk == null ? '—' : String(pk);
+    const pkText = pk == null ? '—' : String(pk);
+    const pkEl = $('#tm-packets');
+    if (pkEl.textContent !== pkText) pkEl.textContent = pkText;
     const gaps = $('#tm-gaps');
     gaps.textContent = isNum(l.tm_gaps) ? String(l.tm_gaps) : '—';
     gaps.dataset.level = isNum(l.tm_gaps) && l.tm_gaps > 0 ? 'warning' : 'none';
@@ -674,18 +204,36 @@ const headerView = {
     if (mode !== this.lastMode) { this.lastMode = mode; emit('mode:changed', mode); }
   },
 
+  renderPhase() {
+    const el = $('#descent-phase');
+    const rec = model.params.get('descent_phase');
+    const v = rec && rec.value != null ? String(rec.value) : '';
+    el.textContent = v && v !== 'NONE' ? v : '';
+    el.title = rec ? `descent_phase ${v || '—'}${rec.stale ? ' (stale)' : ''}` : '';
+    el.classList.toggle('stale', !!rec?.stale);
+  },
+
   renderAlarmCount() {
-    const active = [...model.alarms.values()].filter((a) => a.state === 'active');
+    const now = model.groundNowMs();
+    const live = [...model.alarms.values()].filter((a) => a.state !== 'cleared');
+    const shelved = live.filter((a) => isShelved(a, now));
+    const active = live.filter((a) => a.state === 'active' && !isShelved(a, now));
     const el = $('#alarm-count');
-    el.textContent = String(active.length);
+    const text = String(active.length);
+    if (el.textContent !== text) el.textContent = text;
     el.dataset.level = active.some((a) => a.severity === 'critical') ? 'critical' : active.length ? 'warning' : 'none';
+    const sh = shelved.length ? `+${shelved.length} shelved` : '';
+    const sc = $('#shelved-count');
+    if (sc.textContent !== sh) sc.textContent = sh;
   },
 
   renderConn() {
     const el = $('#server-conn');
     const s = stream.state;
     let state; let text;
-    const hbAge = model.clock.lastHeartbeatPerf == null ? Infinity : performance.now() - model.clock.lastHeartbeatPerf;
+    // Any message proves the server alive (it sends heartbeats only while nothing else flows).
+    const hbPerf = Math.max(model.clock.lastHeartbeatPerf ?? -Infinity, s === 'open' ? stream.lastMsgPerf : -Infinity);
+    const hbAge = Number.isFinite(hbPerf) ? performance.now() - hbPerf : Infinity;
     if (s === 'open') {
       if (hbAge < 2500) { state = 'ok'; text = 'SERVER OK'; }
       else if (hbAge === Infinity) { state = 'stale'; text = 'SERVER …'; }
@@ -711,6 +259,8 @@ const headerView = {
 // ============================================================================================
 // views: telemetry table and attitude card
 // ============================================================================================
+
+const TABLE_MAX_HZ = 30;
 
 const telemetryView = {
   rows: new Map(),   // name → {tr, value, unit, limit, time}
@@ -750,10 +300,15 @@ const telemetryView = {
   scheduleFlush() {
     if (this.flushPending) return;
     this.flushPending = true;
-    const run = () => { if (this.flushPending) { this.flushPending = false; this.flush(); } };
-    requestAnimationFrame(run);
-    setTimeout(run, 250);
+    const run = () => { if (this.flushPending) { this.flushPending = false; this.lastFlush = performance.now(); this.flush(); } };
+    // At most TABLE_MAX_HZ: nobody reads a number faster, and at 1,000 packets/s the style,
+    // layout and paint of every frame would otherwise starve the stream's message handling.
+    const wait = Math.max(0, this.lastFlush + 1000 / TABLE_MAX_HZ - performance.now());
+    if (wait > 1) setTimeout(() => requestAnimationFrame(run), wait);
+    else requestAnimationFrame(run);
+    setTimeout(run, 250 + wait);
   },
+  lastFlush: 0,
 
   rebuild() {
     const tbody = $('#param-table tbody');
@@ -782,14 +337,19 @@ const telemetryView = {
   },
 
   makeRow(rec) {
-    const cells = {
-      value: h('td', { class: 'value num mono' }),
-      unit: h('td', { class: 'unit', text: rec.unit || '' }),
-      limit: h('td', { class: 'limit' }),
-      time: h('td', { class: 'time mono' }),
-    };
-    const tr = h('tr', { dataset: { param: rec.name }, title: rec.description || '' },
-      h('td', { class: 'name mono', text: rec.name }), cells.value, cells.unit, cells.limit, cells.time);
+    // Live text sits in size-contained boxes: a new value repaints its box and never
+    // re-lays out the table (that layout dominated the frame at 1,000 packets/s).
+    const box = () => h('span', { class: 'cbox' });
+    const cells = { value: box(), limit: box(), time: box() };
+    const tr = h('tr', {
+      dataset: { param: rec.name }, title: `${rec.description || ''}${rec.description ? ' · ' : ''}click to plot`,
+      onclick: () => emit('plot:add', [rec.name]),
+    },
+    h('td', { class: 'name mono', text: rec.name }),
+    h('td', { class: 'value num mono' }, cells.value),
+    h('td', { class: 'unit', text: rec.unit || '' }),
+    h('td', { class: 'limit' }, cells.limit),
+    h('td', { class: 'time mono' }, cells.time));
     this.rows.set(rec.name, { tr, ...cells, last: {} });
     return tr;
   },
@@ -799,6 +359,7 @@ const telemetryView = {
     const names = [...this.dirty];
     this.dirty.clear();
     let cardDirty = false;
+    const drawnPackets = window.__bench ? new Set() : null;
     // Write only what changed: re-setting an unchanged attribute still invalidates style.
     const set = (row, key, value, write) => { if (row.last[key] !== value) { row.last[key] = value; write(value); } };
     for (const name of names) {
@@ -807,6 +368,7 @@ const telemetryView = {
       if (!rec || !row) continue;
       if (this.cardNames.has(name)) cardDirty = true;
       if (!all && this.observer && !this.visible.has(name)) { this.backlog.add(name); continue; }
+      if (drawnPackets && rec.packet != null && (!this.observer || this.visible.has(name)) && this.isShown()) drawnPackets.add(rec.packet);
       const text = fmtValue(rec.value, rec.type);
       set(row, 'value', text, (v) => { row.value.textContent = v; });
       // Tooltip: the whole value (long vectors are cut by the column) and the raw count if calibrated.
@@ -817,10 +379,21 @@ const telemetryView = {
         row.tr.dataset.limit = v;
       });
       set(row, 'stale', !!rec.stale, (v) => row.tr.classList.toggle('stale', v));
-      set(row, 'time', fmtUtc(rec.obt_ns, false), (v) => { row.time.textContent = v; });
+      // The onboard time of a 10 Hz row changes every packet: written at most 4 times a second
+      // (or when it goes stale), which halves the text the table repaints.
+      const nowP = performance.now();
+      if (all || rec.stale || !(nowP - (row.timeAt || 0) < 250)) {
+        row.timeAt = nowP;
+        set(row, 'time', fmtUtc(rec.obt_ns, false), (v) => { row.time.textContent = v; });
+      } else if (!row.timeTimer) {
+        row.timeTimer = setTimeout(() => { row.timeTimer = null; this.dirty.add(name); this.scheduleFlush(); }, 260);
+      }
     }
     if (cardDirty) for (const f of this.cardRefresh) f();
+    if (drawnPackets && drawnPackets.size) benchDrawn(drawnPackets);
   },
+
+  isShown() { return !$('#view-telemetry').hidden; },
 
   applyFilter() {
     const terms = $('#param-filter').value.toLowerCase().split(/\s+/).filter(Boolean);
@@ -904,18 +477,69 @@ const telemetryView = {
 
 const EVENT_DOM_KEEP = 500;
 
+const SEV_RANK = { info: 0, low: 1, medium: 2, high: 3 };
+
 const eventsView = {
+  filter: { terms: [], minSev: 0, source: '' },
+  pending: [],          // events added since the last frame, newest last
+  framePending: false,
+
   init() {
     on('events:reset', (list) => {
+      this.pending = [];
       $('#event-log').replaceChildren(...list.slice(0, EVENT_DOM_KEEP).map((e) => this.item(e)));
       this.summary();
     });
-    on('events:added', (e) => {
-      const ul = $('#event-log');
-      ul.prepend(this.item(e));
-      while (ul.children.length > EVENT_DOM_KEEP) ul.lastElementChild.remove();
-      this.summary();
-    });
+    // Events arrive in bursts (a mode change brings several): insert them once per frame.
+    on('events:added', (e) => { this.pending.push(e); this.schedule(); });
+    const refilter = () => { this.readFilter(); this.applyFilter(); };
+    $('#event-filter').addEventListener('input', refilter);
+    $('#event-severity').addEventListener('change', refilter);
+    $('#event-source').addEventListener('change', refilter);
+    this.readFilter();
+  },
+
+  schedule() {
+    if (this.framePending) return;
+    this.framePending = true;
+    const run = () => { if (this.framePending) { this.framePending = false; this.flush(); } };
+    requestAnimationFrame(run);
+    setTimeout(run, 250);
+  },
+
+  flush() {
+    if (!this.pending.length) return;
+    const ul = $('#event-log');
+    const frag = document.createDocumentFragment();
+    for (const e of this.pending.slice(-EVENT_DOM_KEEP).reverse()) frag.append(this.item(e));
+    this.pending = [];
+    ul.prepend(frag);
+    while (ul.children.length > EVENT_DOM_KEEP) ul.lastElementChild.remove();
+    this.summary();
+  },
+
+  readFilter() {
+    this.filter = {
+      terms: $('#event-filter').value.toLowerCase().split(/\s+/).filter(Boolean),
+      minSev: SEV_RANK[$('#event-severity').value] ?? 0,
+      source: $('#event-source').value,
+    };
+  },
+
+  matches(li) {
+    const f = this.filter;
+    if ((SEV_RANK[li.dataset.severity] ?? 0) < f.minSev) return false;
+    if (f.source && li.dataset.source !== f.source) return false;
+    if (f.terms.length) {
+      const hay = li.textContent.toLowerCase();
+      if (!f.terms.every((t) => hay.includes(t))) return false;
+    }
+    return true;
+  },
+
+  applyFilter() {
+    for (const li of $('#event-log').children) li.hidden = !this.matches(li);
+    this.summary();
   },
 
   item(e) {
@@ -923,9 +547,9 @@ const eventsView = {
     const onboard = e.source !== 'ground' && e.obt_ns != null;
     const when = onboard ? e.obt_ns : e.ground_ns ?? e.obt_ns;
     const args = fmtArgs(e.args);
-    return h('li', {
+    const li = h('li', {
       class: `sev-${sev}`,
-      dataset: { event: e.name ?? '', severity: sev, id: e.id },
+      dataset: { event: e.name ?? '', severity: sev, id: e.id, source: e.source === 'ground' ? 'ground' : 'onboard' },
       title: `onboard ${fmtUtc(e.obt_ns)} · ground ${fmtUtc(e.ground_ns)} UTC`,
     },
     h('span', { class: 'ev-time mono', text: fmtUtc(when, false) }),
@@ -934,9 +558,17 @@ const eventsView = {
     h('span', { class: 'ev-name mono', text: e.name ?? '?' }),
     h('span', { class: 'ev-msg', text: e.message ?? '' }),
     args ? h('span', { class: 'ev-args mono', text: args }) : null);
+    if (!this.matches(li)) li.hidden = true;
+    return li;
   },
 
-  summary() { $('#event-summary').textContent = `${model.events.length} shown, newest first`; },
+  summary() {
+    const ul = $('#event-log');
+    const n = ul.children.length;
+    let shown = 0;
+    for (const li of ul.children) if (!li.hidden) shown += 1;
+    $('#event-summary').textContent = shown === n ? `${n}, newest first` : `${shown} of ${n} match`;
+  },
 };
 
 // ============================================================================================
@@ -945,62 +577,121 @@ const eventsView = {
 
 const canAck = () => ['operator', 'flight_director'].includes(session.role);
 
+/** Shelved now (the server's record, checked against the console clock so expiry shows at once). */
+function isShelved(a, nowMs = model.groundNowMs()) {
+  if (!a || !a.shelved) return false;
+  const until = nsToMs(a.shelved_until_ns);
+  return !Number.isFinite(until) || until > nowMs;
+}
+
+const SHELVE_MINUTES = [5, 15, 60, 240];
+
 const alarmsView = {
   pending: new Set(),
+  framePending: false,
 
-  init() { on('alarms:changed', () => this.render()); },
+  init() {
+    on('alarms:changed', () => this.schedule());
+    // A shelf running out must bring its alarm back without waiting for a message.
+    setInterval(() => { if ([...model.alarms.values()].some((a) => a.shelved)) this.schedule(); }, 1000);
+  },
+
+  schedule() {
+    if (this.framePending) return;
+    this.framePending = true;
+    const run = () => { if (this.framePending) { this.framePending = false; this.render(); } };
+    requestAnimationFrame(run);
+    setTimeout(run, 250);
+  },
+
+  /** The shelve fields of every alarm (the stream's alarm messages do not carry them). */
+  async loadShelves() {
+    try {
+      const list = await api('GET', '/api/console/alarms?include_shelved=true');
+      for (const a of Array.isArray(list) ? list : []) model.upsertAlarm(a);
+    } catch (e) {
+      if (e.status !== 401) console.warn('console alarms', e.message);
+    }
+  },
 
   render() {
+    const now = model.groundNowMs();
     const sevRank = (a) => (a.severity === 'critical' ? 0 : 1);
     const stateRank = (a) => (a.state === 'active' ? 0 : 1);
-    const list = [...model.alarms.values()]
-      .filter((a) => a.state !== 'cleared')
+    const all = [...model.alarms.values()].filter((a) => a.state !== 'cleared');
+    const list = all.filter((a) => !isShelved(a, now))
       .sort((a, b) => stateRank(a) - stateRank(b) || sevRank(a) - sevRank(b) || nsToMs(b.raised_ns) - nsToMs(a.raised_ns));
+    const shelved = all.filter((a) => isShelved(a, now));
     const ul = $('#alarm-list');
-    ul.replaceChildren(...list.map((a) => this.item(a)));
+    ul.replaceChildren(...list.map((a) => this.item(a, false)));
     if (!list.length) ul.append(h('li', { class: 'empty dim', text: 'No active alarms.' }));
     const active = list.filter((a) => a.state === 'active').length;
     $('#alarm-summary').textContent = `${active} active, ${list.length - active} acknowledged`;
+    $('#shelved-list').replaceChildren(...shelved.map((a) => this.item(a, true)));
+    if (!shelved.length) $('#shelved-list').append(h('li', { class: 'empty dim', text: 'Nothing shelved.' }));
+    $('#shelved-summary').textContent = `(${shelved.length})`;
   },
 
-  item(a) {
+  item(a, shelvedItem) {
     const sev = a.severity === 'critical' ? 'critical' : 'warning';
     const rec = model.params.get(a.parameter);
     const unit = rec?.unit ? ` ${rec.unit}` : '';
     const id = String(a.id);
+    const busy = this.pending.has(id) || !!model.replay;
+    const why = model.replay ? 'Not in replay' : '';
     const ack = a.state === 'active'
       ? h('button', {
         type: 'button', class: 'ack', dataset: { id },
-        disabled: !canAck() || this.pending.has(id),
-        title: canAck() ? 'Acknowledge this alarm' : `Your role (${session.role}) cannot acknowledge alarms`,
+        disabled: !canAck() || busy,
+        title: why || (canAck() ? 'Acknowledge this alarm' : `Your role (${session.role}) cannot acknowledge alarms`),
         onclick: () => this.ack(id),
         text: 'Acknowledge',
       })
       : h('span', { class: 'acked dim', text: `ack by ${a.acknowledged_by ?? '?'}` });
-    return h('li', { class: `al-${sev} al-${a.state}`, dataset: { alarm: id, state: a.state ?? '', severity: sev } },
+    let shelf;
+    if (shelvedItem) {
+      const left = nsToMs(a.shelved_until_ns) - model.groundNowMs();
+      shelf = [
+        h('span', { class: 'al-shelf dim', text: `shelved by ${a.shelved_by ?? '?'}, ${fmtDuration(left)} left` }),
+        h('button', { type: 'button', class: 'unshelve', dataset: { id }, disabled: !canAck() || busy, onclick: () => this.unshelve(id), text: 'Unshelve' }),
+      ];
+    } else {
+      const sel = h('select', { class: 'shelve-min', 'aria-label': 'shelve for', disabled: !canAck() || busy },
+        SHELVE_MINUTES.map((m) => h('option', { value: String(m), text: m < 60 ? `${m} min` : `${m / 60} h` })));
+      shelf = [sel, h('button', {
+        type: 'button', class: 'shelve', dataset: { id }, disabled: !canAck() || busy,
+        title: why || (canAck() ? 'Hide this alarm for a while (it comes back by itself)' : `Your role (${session.role}) cannot shelve alarms`),
+        onclick: () => this.shelve(id, Number(sel.value)), text: 'Shelve',
+      })];
+    }
+    return h('li', { class: `al-${sev} al-${a.state}${shelvedItem ? ' al-shelved' : ''}`, dataset: { alarm: id, state: a.state ?? '', severity: sev, parameter: a.parameter ?? '' } },
       h('span', { class: 'al-sev', text: sev.toUpperCase() }),
       h('span', { class: 'al-param mono', text: a.parameter ?? '?' }),
       h('span', { class: 'al-val mono', text: `${fmtValue(a.value, rec?.type)}${unit}` }),
       h('span', { class: 'al-lim dim', text: a.limit != null ? `limit ${fmtValue(a.limit)}` : '' }),
       h('span', { class: 'al-time mono dim', text: fmtUtc(a.raised_ns, false) }),
-      ack);
+      h('span', { class: 'al-actions' }, ack, ...shelf));
   },
 
-  async ack(id) {
+  async act(id, what, path, body, fallback) {
     $('#alarm-error').textContent = '';
     this.pending.add(id);
     this.render();
     try {
-      const res = await api('POST', `/api/alarms/${encodeURIComponent(id)}/ack`);
+      const res = await api('POST', path, body);
       if (res && typeof res === 'object' && res.id != null) model.upsertAlarm(res);
-      else model.upsertAlarm({ id, state: 'acknowledged', acknowledged_by: session.user });
+      else if (fallback) model.upsertAlarm(fallback);
     } catch (e) {
-      if (e.status !== 401) $('#alarm-error').textContent = `Could not acknowledge alarm ${id}: ${e.message}`;
+      if (e.status !== 401) $('#alarm-error').textContent = `Could not ${what} alarm ${id}: ${e.message}`;
     } finally {
       this.pending.delete(id);
       this.render();
     }
   },
+
+  ack(id) { return this.act(id, 'acknowledge', `/api/alarms/${encodeURIComponent(id)}/ack`, undefined, { id, state: 'acknowledged', acknowledged_by: session.user }); },
+  shelve(id, minutes) { return this.act(id, 'shelve', `/api/alarms/${encodeURIComponent(id)}/shelve`, { minutes }); },
+  unshelve(id) { return this.act(id, 'unshelve', `/api/alarms/${encodeURIComponent(id)}/unshelve`); },
 };
 
 // ============================================================================================
@@ -1084,6 +775,11 @@ const commandView = {
       this.scheduleHistory();
       if (String(rec.id) === String(this.shownId)) this.renderStages();
     });
+    on('commands:reset', () => { this.scheduleHistory(); this.renderStages(); });
+    // Waiting ages in the release queue tick.
+    setInterval(() => { if (!$('#view-commanding').hidden && $('#release-queue li[data-cmd-id]')) this.renderQueue(); }, 1000);
+    on('replay:state', () => this.updateSend());
+    on('authority:changed', () => this.updateSend());
     on('mode:changed', (mode) => { this.currentMode = mode; this.renderModes(); });
   },
 
@@ -1094,6 +790,7 @@ const commandView = {
       const list = await api('GET', '/api/commands');
       model.catalogue = (Array.isArray(list) ? list : []).filter((c) => c && typeof c.name === 'string');
       this.renderOptions();
+      this.renderQueue();   // the queue shows the catalogue's criticality reasons
       if (this.selected) this.select(this.selected.name);
     } catch (e) {
       if (e.status === 401) return;
@@ -1270,7 +967,9 @@ const commandView = {
   updateSend() {
     const btn = $('#cmd-send');
     let reason = '';
-    if (!this.selected) reason = 'Select a command first';
+    const hd = model.authority?.holder;
+    if (model.replay) reason = 'Replaying a recording: go back to live to command';
+    else if (!this.selected) reason = 'Select a command first';
     else if (!canCommand()) reason = `Your role (${session.role}) cannot send commands`;
     else if (!this.argsValid) reason = 'Fix the highlighted arguments first';
     else if (this.sending) reason = 'Sending…';
@@ -1279,6 +978,10 @@ const commandView = {
     btn.textContent = this.sending ? 'Sending…' : this.selected?.criticality === 'critical' ? 'Send (critical)' : 'Send';
     btn.classList.toggle('crit', this.selected?.criticality === 'critical');
     if (this.selected && !canCommand()) $('#cmd-info').textContent = reason;
+    else if (!reason && hd && hd.user !== session.user && session.role !== 'flight_director'
+      && !(hd.consent || []).includes(session.user)) {
+      $('#cmd-info').textContent = `Command authority: ${hd.kind === 'procedure' ? `procedure ${hd.name} of ${hd.user}` : hd.user}; the server will refuse unless they consent.`;
+    }
   },
 
   async send() {
@@ -1336,12 +1039,14 @@ const commandView = {
     if (!rec) {
       title.textContent = '';
       rel.hidden = true;
+      $('#cmd-timeline').replaceChildren();
       ol.replaceChildren(h('li', { class: 'empty dim', text: 'Send a command, or pick one from the history.' }));
       return;
     }
     title.textContent = `${rec.name ?? '?'} #${rec.id} · ${rec.user ?? '?'} · ${rec.state ?? ''}`;
+    this.renderTimeline(rec);
     title.dataset.state = rec.state ?? '';
-    rel.hidden = !canRelease(rec);
+    rel.hidden = !canRelease(rec) || !!model.replay;
     const stages = (Array.isArray(rec.stages) ? rec.stages : []).filter((s) => s && typeof s === 'object');
     const t0 = nsToMs(stages[0]?.ground_ns);
     const items = stages.map((s) => {
@@ -1371,11 +1076,65 @@ const commandView = {
     ol.replaceChildren(...items);
   },
 
+  /** The stages on a time axis (ground time from queued), so a slow stage stands out. */
+  renderTimeline(rec) {
+    const el = $('#cmd-timeline');
+    const stages = (Array.isArray(rec.stages) ? rec.stages : []).filter((s) => s && Number.isFinite(nsToMs(s.ground_ns)));
+    if (!stages.length) { el.replaceChildren(); return; }
+    const t0 = nsToMs(stages[0].ground_ns);
+    const tEnd = Math.max(...stages.map((s) => nsToMs(s.ground_ns)));
+    const span = Math.max(tEnd - t0, 1);
+    const marks = stages.map((s) => {
+      const x = ((nsToMs(s.ground_ns) - t0) / span) * 100;
+      return h('span', {
+        class: `tl-mark st-${s.status || 'pending'}`, style: `left:${x.toFixed(2)}%`,
+        title: `${s.stage} ${s.status} +${Math.round(nsToMs(s.ground_ns) - t0)} ms`,
+        dataset: { stage: s.stage },
+      }, h('span', { class: 'tl-label', text: s.stage }));
+    });
+    el.replaceChildren(h('div', { class: 'tl-axis' }, ...marks), h('div', { class: 'tl-scale dim mono', text: `0 … ${Math.round(span)} ms` }));
+  },
+
+  /** Held critical commands, oldest first, with the dictionary's reason and a Release button. */
+  renderQueue() {
+    const held = [...model.commands.values()].filter((r) => r.state === 'awaiting_release').sort(byCommandTime).reverse();
+    const ul = $('#release-queue');
+    const badge = $('#release-badge');
+    badge.hidden = !held.length;
+    badge.textContent = String(held.length);
+    $('#release-summary').textContent = held.length ? `${held.length} awaiting a flight director` : '';
+    const key = JSON.stringify([held.map((r) => r.id), model.catalogue.length, !!model.replay, session.user]);
+    if (key === this.queueKey) {
+      // Same queue: only the waiting times move (the buttons stay put under the mouse).
+      for (const el of ul.querySelectorAll('[data-queued]')) el.textContent = `waiting ${fmtDuration(model.groundNowMs() - Number(el.dataset.queued))}`;
+      return;
+    }
+    this.queueKey = key;
+    if (!held.length) { ul.replaceChildren(h('li', { class: 'empty dim', text: 'No critical command is waiting.' })); return; }
+    ul.replaceChildren(...held.map((r) => {
+      const id = String(r.id);
+      const cat = model.catalogue.find((c) => c.name === r.name);
+      const queued = r.stages?.[0]?.ground_ns;
+      let note = '';
+      if (session.role !== 'flight_director') note = 'a flight director releases it';
+      else if (r.user === session.user) note = 'you sent it: another flight director releases it';
+      return h('li', { dataset: { cmdId: id, name: r.name ?? '' } },
+        h('div', { class: 'q-head' },
+          h('span', { class: 'hist-name mono', text: `${r.name} #${id}` }),
+          h('span', { class: 'dim', text: `by ${r.user ?? '?'}` }),
+          h('span', { class: 'dim mono', dataset: { queued: nsToMs(queued) }, text: `waiting ${fmtDuration(model.groundNowMs() - nsToMs(queued))}` }),
+          canRelease(r) && !model.replay ? h('button', { type: 'button', class: 'release', dataset: { id }, text: 'Release', onclick: () => this.release(id) })
+            : h('span', { class: 'dim', text: note })),
+        h('div', { class: 'mono dim q-args', text: fmtArgs(r.args) }),
+        h('div', { class: 'crit-box small', text: cat?.criticality_reason || 'critical command' }));
+    }));
+  },
+
   historyPending: false,
   scheduleHistory() {
     if (this.historyPending) return;
     this.historyPending = true;
-    setTimeout(() => { this.historyPending = false; this.renderHistory(); }, 50);
+    setTimeout(() => { this.historyPending = false; this.renderHistory(); this.renderQueue(); }, 50);
   },
 
   renderHistory() {
@@ -1398,7 +1157,7 @@ const commandView = {
       h('span', { class: 'hist-args mono dim', text: fmtArgs(r.args) }),
       h('span', { class: 'hist-user dim', text: r.user ?? '' }),
       h('span', { class: `hist-state state-${cls}`, text: state }),
-      canRelease(r) ? h('button', {
+      canRelease(r) && !model.replay ? h('button', {
         type: 'button', class: 'release', dataset: { id }, text: 'Release',
         onclick: (e) => { e.stopPropagation(); this.release(id); },
       }) : null);
@@ -1407,8 +1166,9 @@ const commandView = {
   },
 
   async release(id) {
-    const errEl = $('#cmd-error');
+    const errEl = $('#view-commanding #release-error');
     errEl.textContent = '';
+    $('#cmd-error').textContent = '';
     try {
       const rec = await api('POST', `/api/commands/${encodeURIComponent(id)}/release`);
       model.upsertCommand(rec);
@@ -1422,6 +1182,7 @@ const commandView = {
     this.shownId = null;
     this.renderStages();
     this.renderHistory();
+    this.renderQueue();
     this.updateSend();
   },
 };
@@ -1497,7 +1258,77 @@ function clearState() {
   model.setEvents([]);
   model.setAlarms([]);
   model.setLink({});
+  model.setAuthority({ holder: null });
   commandView.reset();
+}
+
+// ============================================================================================
+// views: tabs (the choice is kept in the URL hash, so a link opens the same view)
+// ============================================================================================
+
+const TABS = ['overview', 'telemetry', 'plots', 'commanding', 'procedures', 'conductor', 'replay', 'view3d'];
+
+const tabsView = {
+  current: null,
+
+  init() {
+    for (const b of document.querySelectorAll('#tabs [data-tab]')) b.addEventListener('click', () => this.show(b.dataset.tab));
+    window.addEventListener('hashchange', () => this.fromHash());
+    on('tab:request', (t) => this.show(t));
+  },
+
+  fromHash() {
+    const t = location.hash.replace(/^#/, '');
+    this.show(TABS.includes(t) ? t : this.current || 'overview', false);
+  },
+
+  show(tab, setHash = true) {
+    if (!TABS.includes(tab)) return;
+    this.current = tab;
+    for (const v of document.querySelectorAll('#views > .view')) v.hidden = v.dataset.view !== tab;
+    for (const b of document.querySelectorAll('#tabs [data-tab]')) {
+      const on = b.dataset.tab === tab;
+      b.setAttribute('aria-selected', on ? 'true' : 'false');
+      b.classList.toggle('active', on);
+    }
+    if (setHash && location.hash !== `#${tab}`) history.replaceState(null, '', `#${tab}`);
+    emit('tab:shown', tab);
+  },
+};
+
+// ============================================================================================
+// views: 3D (viser, served by the ground server's view on its own port); loaded on first show
+// so a console that never opens it pays nothing for WebGL
+// ============================================================================================
+
+const view3d = {
+  init() {
+    on('tab:shown', (t) => { if (t === 'view3d') this.load(); });
+    on('replay:state', () => this.note());
+  },
+  load() {
+    const url = model.config?.viewUrl;
+    const frame = $('#viser-frame');
+    if (!url) { $('#viser-note').textContent = 'This server has no 3D view (start it with a viser port).'; return; }
+    if (!frame.getAttribute('src')) frame.setAttribute('src', url);
+    this.note();
+  },
+  note() {
+    $('#viser-note').textContent = model.replay ? 'replay: the view shows the archived truth at the replay time (live attitude updates may overwrite it between seeks)' : 'live';
+  },
+};
+
+// ============================================================================================
+// lifecycle
+// ============================================================================================
+
+async function loadMeta() {
+  try {
+    model.meta = await api('GET', '/api/console/meta');
+    emit('meta:loaded', model.meta);
+  } catch (e) {
+    if (e.status !== 401) console.warn('console meta', e.message);
+  }
 }
 
 function startConsole() {
@@ -1516,17 +1347,27 @@ function startConsole() {
   stream.start();
   commandView.loadCatalogue();
   commandView.loadHistory();
+  loadMeta();
+  alarmsView.loadShelves();
+  api('GET', '/api/authority').then((a) => model.setAuthority(a)).catch(() => {});
+  emit('console:started', session.current);
+  tabsView.fromHash();
   // Link counters may only be pushed on change; a slow poll keeps packet and gap counts current.
   clearInterval(linkPoll);
-  linkPoll = setInterval(() => { api('GET', '/api/link').then((l) => model.setLink(l)).catch(() => {}); }, 5000);
+  linkPoll = setInterval(() => { if (!model.replay) api('GET', '/api/link').then((l) => { if (!model.replay) model.setLink(l); }).catch(() => {}); }, 5000);
 }
 
 function stopConsole() {
+  if (model.replay) replayView.close(false);
   stream.stop();
   clearInterval(linkPoll);
   clearTimeout(expiryTimer);
   clearState();
+  emit('console:stopped');
 }
+
+// A fresh snapshot (a reconnect) drops shelve fields: fetch them again.
+on('msg:snapshot', (m) => { if (!m.replay) alarmsView.loadShelves(); });
 
 async function loadConfig() {
   try {
@@ -1540,8 +1381,10 @@ async function loadConfig() {
   if (cfg.vehicle) { $('#vehicle').textContent = cfg.vehicle; document.title = `groundops · ${cfg.vehicle}`; }
   let url = typeof cfg.viser_url === 'string' && cfg.viser_url ? cfg.viser_url : null;
   if (!url && isNum(cfg.viser_port)) url = `${location.protocol}//${location.hostname}:${cfg.viser_port}/`;
+  model.config.viewUrl = url;
   const a = $('#viser-link');
-  if (url) { a.href = url; a.hidden = false; } else a.hidden = true;
+  if (url) { a.href = url; a.hidden = false; $('#viser-open').href = url; } else { a.hidden = true; $('#viser-open').hidden = true; }
+  emit('config:loaded', cfg);
   emit('params:structure');   // config may name the mode and attitude parameters
 }
 
@@ -1552,8 +1395,16 @@ async function boot() {
   alarmsView.init();
   commandView.init();
   sessionView.init();
+  tabsView.init();
+  overviewView.init();
+  plotsView.init();
+  proceduresView.init();
+  conductorView.init();
+  replayView.init();
+  view3d.init();
   alarmsView.render();
   headerView.renderLink();
+  headerView.renderAuthority();
   const cfgDone = loadConfig();
   const saved = session.load();
   if (!saved) { sessionView.showLogin(); return; }
@@ -1574,8 +1425,7 @@ async function boot() {
   startConsole();
 }
 
-// Hooks for later modules (plots, procedures, replay) and for debugging in the browser console.
-export { api, bus, on, emit, model, session, stream, handleMessage, fmtUtc, fmtValue };
-window.groundops = { api, bus, on, model, session, stream, handleMessage };
+// Hooks for tests, benchmarks and debugging in the browser console.
+window.groundops = { api, bus, on, model, session, stream, handleMessage, decimate, tabs: tabsView };
 
 boot();
