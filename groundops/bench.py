@@ -284,6 +284,10 @@ def run(name: str, *, seconds: float | None = None, count: int = 200) -> Iterato
         from ._bench_console import bench_console
 
         yield from bench_console(seconds=seconds or 10.0)
+    elif name == "cameras":
+        from ._bench_cameras import bench_cameras
+
+        yield from bench_cameras()
     elif name == "montecarlo":
         from .montecarlo._cli import bench_montecarlo
 

@@ -25,11 +25,14 @@ from .errors import ArgumentError, DictionaryError
 
 DEFAULT_DICTIONARY = Path(__file__).resolve().parent.parent / "onboard_sim" / "dictionary.yaml"
 
-#: Wire type name -> struct format character (big-endian, see ``_STRUCT_PREFIX``).
+#: Wire type name -> struct format character (big-endian, see ``_STRUCT_PREFIX``). ``bytes`` is
+#: a fixed-size byte array (``size`` bytes, struct ``"<size>s"``): image thumbnails, bit maps.
 WIRE_TYPES: dict[str, str] = {
     "u8": "B", "u16": "H", "u32": "I", "i8": "b", "i16": "h", "i32": "i",
-    "f32": "f", "f64": "d", "bool": "B", "enum": "B",
+    "f32": "f", "f64": "d", "bool": "B", "enum": "B", "bytes": "s",
 }
+#: Largest ``bytes`` field, bytes.
+MAX_BYTES_SIZE = 4096
 _INT_RANGES: dict[str, tuple[int, int]] = {
     "u8": (0, 0xFF), "u16": (0, 0xFFFF), "u32": (0, 0xFFFFFFFF),
     "i8": (-0x80, 0x7F), "i16": (-0x8000, 0x7FFF), "i32": (-0x80000000, 0x7FFFFFFF),
@@ -55,6 +58,11 @@ class Field:
         max: Highest allowed engineering value (commands), or ``None``.
         calibration: Polynomial coefficients raw -> engineering (``c0 + c1*raw + ...``), or ``None``.
         default: Default engineering value offered to operators, or ``None``.
+        size: Length of a ``bytes`` field, bytes (``None`` for the other types).
+
+    A ``bytes`` field's engineering (and decoded raw) value is its content as a lowercase hex
+    string, so it stays JSON-ready on the ground; onboard it is given as ``bytes`` (or a hex
+    string, or a sequence of 0..255), shorter content padded with zeros.
     """
 
     name: str
@@ -66,11 +74,48 @@ class Field:
     max: float | None = None
     calibration: tuple[float, ...] | None = None
     default: Any = None
+    size: int | None = None
 
     @property
     def fmt(self) -> str:
-        """struct format character of the raw value."""
+        """struct format of the raw value."""
+        if self.type == "bytes":
+            return f"{self.size}s"
         return WIRE_TYPES[self.type]
+
+    def _to_bytes(self, value: Any, strict: bool) -> bytes:
+        """A ``bytes`` field's value as exactly ``size`` bytes (zero-padded)."""
+        n = int(self.size or 0)
+        if isinstance(value, (bytes, bytearray, memoryview)):
+            b = bytes(value)
+        elif isinstance(value, str):
+            try:
+                b = bytes.fromhex(value)
+            except ValueError:
+                if strict:
+                    raise ArgumentError(self.name, "type", f"'{self.name}' must be hex digits "
+                                        f"({n} bytes); got {value[:20]!r}") from None
+                b = b""
+        elif isinstance(value, (list, tuple)) or hasattr(value, "tobytes"):
+            try:
+                b = bytes(bytearray(int(x) for x in (value.tolist() if hasattr(value, "tolist")
+                                                     else value)))
+            except (TypeError, ValueError):
+                if strict:
+                    raise ArgumentError(self.name, "type", f"'{self.name}' must be a list of "
+                                        "integers 0..255") from None
+                b = b""
+        else:
+            if strict:
+                raise ArgumentError(self.name, "type", f"'{self.name}' must be {n} bytes (bytes, "
+                                    f"hex string or list of 0..255); got {type(value).__name__}")
+            b = b""          # telemetry "unavailable" (0, NaN): all zeros
+        if len(b) > n:
+            if strict:
+                raise ArgumentError(self.name, "range", f"'{self.name}' holds {n} bytes; got "
+                                    f"{len(b)}")
+            b = b[:n]
+        return b + bytes(n - len(b))
 
     @property
     def enum_labels(self) -> dict[int, str]:
@@ -100,6 +145,8 @@ class Field:
                 raise ArgumentError(self.name, "type", f"'{self.name}' must be true or false; "
                                     f"got {value!r}")
             return int(value)
+        if self.type == "bytes":
+            return self._to_bytes(value, strict=True)  # type: ignore[return-value]
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ArgumentError(self.name, "type", f"'{self.name}' must be a number ({self.type}); "
                                 f"got {value!r}")
@@ -131,6 +178,8 @@ class Field:
             return self.enum[value] if isinstance(value, str) and self.enum else int(value)
         if self.type == "bool":
             return int(bool(value))
+        if self.type == "bytes":
+            return self._to_bytes(value, strict=False)  # type: ignore[return-value]
         raw = float(value)
         if self.calibration and math.isfinite(raw):
             raw = self._invert_calibration(raw)
@@ -161,6 +210,8 @@ class Field:
             return self.enum_labels.get(int(raw), f"UNKNOWN({int(raw)})")
         if self.type == "bool":
             return bool(raw)
+        if self.type == "bytes":
+            return raw.hex() if isinstance(raw, (bytes, bytearray)) else str(raw)
         if self.calibration:
             return float(sum(c * raw**i for i, c in enumerate(self.calibration)))
         return raw
@@ -171,6 +222,7 @@ class Field:
             "name": self.name, "type": self.type, "unit": self.unit, "min": self.min,
             "max": self.max, "enum": list(self.enum) if self.enum else None,
             "default": self.default, "description": self.description,
+            **({"size": self.size} if self.type == "bytes" else {}),
         }
 
 
@@ -180,6 +232,7 @@ class _Layout:
     def __init__(self, fields: Sequence[Field]) -> None:
         self.fields = tuple(fields)
         self._struct = struct.Struct(_STRUCT_PREFIX + "".join(f.fmt for f in fields))
+        self._has_bytes = any(f.type == "bytes" for f in self.fields)
 
     @property
     def size(self) -> int:
@@ -205,8 +258,12 @@ class _Layout:
         return self._struct.pack(*[f.to_raw_tm(values[f.name]) for f in self.fields])
 
     def unpack_raw(self, data: bytes) -> tuple[Any, ...]:
-        """Bytes -> raw values. Raises struct.error if the length is wrong."""
-        return self._struct.unpack(data)
+        """Bytes -> raw values (a ``bytes`` field as its hex string). Raises struct.error if the
+        length is wrong."""
+        raws = self._struct.unpack(data)
+        if self._has_bytes:
+            return tuple(r.hex() if isinstance(r, bytes) else r for r in raws)
+        return raws
 
     def unpack_eng(self, data: bytes) -> dict[str, Any]:
         """Bytes -> engineering values by name."""
@@ -470,7 +527,7 @@ def _check_keys(ctx: _Ctx, obj: dict, allowed: set[str], entry: str) -> None:
 
 
 _FIELD_KEYS = {"name", "type", "unit", "description", "enum", "values", "min", "max",
-               "calibration", "default", "limits"}
+               "calibration", "default", "limits", "size"}
 
 
 def _parse_field(ctx: _Ctx, obj: Any, entry: str, enums: Mapping[str, Mapping[str, int]],
@@ -503,6 +560,17 @@ def _parse_field(ctx: _Ctx, obj: Any, entry: str, enums: Mapping[str, Mapping[st
             raise ctx.fail(f"{entry}.values", "two labels share one value")
     elif "enum" in obj or "values" in obj:
         raise ctx.fail(entry, f"'enum'/'values' only apply to type enum, not {typ}")
+    size = None
+    if typ == "bytes":
+        size = obj.get("size")
+        if isinstance(size, bool) or not isinstance(size, int) or not 1 <= size <= MAX_BYTES_SIZE:
+            raise ctx.fail(f"{entry}.size", f"a bytes field needs 'size: <1..{MAX_BYTES_SIZE}>', "
+                           f"got {size!r}")
+        for key in ("min", "max", "calibration", "limits"):
+            if key in obj:
+                raise ctx.fail(f"{entry}.{key}", f"'{key}' does not apply to a bytes field")
+    elif "size" in obj:
+        raise ctx.fail(f"{entry}.size", f"'size' applies to type bytes only, not {typ}")
     lo, hi = obj.get("min"), obj.get("max")
     for key, val in (("min", lo), ("max", hi)):
         if val is not None and (isinstance(val, bool) or not isinstance(val, (int, float))):
@@ -533,7 +601,7 @@ def _parse_field(ctx: _Ctx, obj: Any, entry: str, enums: Mapping[str, Mapping[st
         "name": name, "type": typ, "unit": obj.get("unit"),
         "description": str(obj.get("description", "")), "enum": enum, "min": lo, "max": hi,
         "calibration": tuple(float(c) for c in cal) if cal else None,
-        "default": obj.get("default"),
+        "default": obj.get("default"), "size": size,
     }
 
 

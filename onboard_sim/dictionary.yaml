@@ -1,7 +1,8 @@
 # Spacecraft dictionary (the ICD) of the groundops lunar lander.
 #
 # Both the onboard software and the ground segment load this file (groundops.dictionary.load).
-# Types: u8 u16 u32 i8 i16 i32 f32 f64 bool enum (an enum is a u8 on the wire).
+# Types: u8 u16 u32 i8 i16 i32 f32 f64 bool enum (an enum is a u8 on the wire), bytes (a
+#   fixed-size byte array of `size` bytes; its value on the ground is a lowercase hex string).
 # Calibration (telemetry): polynomial raw -> engineering, coefficients c0 + c1*raw + ...; only
 #   first-degree polynomials can be inverted onboard for encoding.
 # Limits: severity -> [low, high] (either may be null); per-mode overrides under limits.modes.
@@ -304,7 +305,7 @@ commands:
 
 enumerations:
   # `enum: mode` refers to the mode list above; others are listed here.
-  packet_sid: {GNC: 1, ORBIT: 2, SYSTEM: 3, DVSEQ: 4, ATTITUDE: 5, DESCENT: 6}
+  packet_sid: {GNC: 1, ORBIT: 2, SYSTEM: 3, DVSEQ: 4, ATTITUDE: 5, DESCENT: 6, LDS: 7, LDS_THUMB: 8}
   descent_phase: {NONE: 0, PRE_DESCENT: 1, BRAKING: 2, APPROACH: 3, TURN: 4, TERMINAL: 5, VERTICAL: 6, FREE_FALL: 7, LANDED: 8}
   event_cause: {COMMANDED: 0, AUTONOMOUS: 1}
   safe_reason: {SUN_DEVIATION: 0, SUN_LOST: 1}
@@ -313,6 +314,8 @@ enumerations:
   burn_end_reason: {DV: 0, TIMER: 1, OTHER: 2}
   divert_reason: {SAFE_SPOT: 0, NO_SPOT: 1, PROPELLANT: 2, TOO_FAR: 3, OTHER: 4}
   abort_reason: {COMMAND: 0, SUN_LOST: 1, HIGH_RATE: 2, MODE_CHANGE: 3, FAULT: 4, OTHER: 5}
+  lds_source: {NONE: 0, MODEL: 1, CAMERAS: 2}
+  lds_switch_reason: {NO_FRAMES: 0, OTHER: 1}
 
 packets:
   - name: GNC
@@ -446,6 +449,43 @@ packets:
       - {name: tdd_vv_mps, type: f32, unit: m/s, description: Terminal-descent filter sink rate (up positive).}
       - {name: touchdown_detected, type: bool, description: Touchdown detected.}
       - {name: predescent_steps, type: u16, description: Bit mask of pre-descent steps done.}
+
+  - name: LDS
+    sid: 7
+    description: Descent cameras and PCOC image processing (lateral velocity, safe spot) at 1 Hz.
+    interval_ms: 1000
+    parameters:
+      - {name: lds_source, type: enum, enum: lds_source, description: "What SensorFrame.lds comes from: the measurement model or the camera pipeline."}
+      - {name: lds_valid, type: bool, description: Latest lateral-velocity solution valid.}
+      - {name: lds_vel_e_mps, type: f32, unit: m/s, description: "Lateral velocity solution, east (TRN frame)."}
+      - {name: lds_vel_n_mps, type: f32, unit: m/s, description: "Lateral velocity solution, north (TRN frame)."}
+      - {name: lds_spot_e_m, type: f32, unit: m, description: "Safe spot from the point under the vehicle, east (NaN before SSI)."}
+      - {name: lds_spot_n_m, type: f32, unit: m, description: "Safe spot from the point under the vehicle, north (NaN before SSI)."}
+      - {name: lds_camera_active, type: u8, description: Camera the PCOC reads (1 or 2; 0 without cameras).}
+      - {name: lds1_healthy, type: bool, description: LDS 1 delivers frames.}
+      - {name: lds2_healthy, type: bool, description: LDS 2 delivers frames.}
+      - {name: lds_frames, type: u32, description: Frames processed since boot.}
+      - {name: lds_solutions, type: u32, description: Valid velocity solutions since boot.}
+      - {name: lds_features, type: u16, description: ORB features in the latest frame.}
+      - {name: lds_matches, type: u16, description: Descriptor matches of the latest velocity pair.}
+      - {name: lds_inliers, type: u16, description: RANSAC inliers of the latest velocity pair.}
+      - {name: lds_proc_ms, type: f32, unit: ms, description: PCOC processing time of the latest frame (wall clock of the simulation host).}
+      - {name: lds_ssi_done, type: bool, description: Safe spot identification has run.}
+      - {name: lds_spot_found, type: bool, description: SSI found a hazard-free spot within the search radius.}
+      - {name: lds_hazard_pct, type: f32, unit: "%", description: Hazardous fraction of the SSI frame.}
+      - {name: lds_track_score, type: f32, description: Normalised correlation of the spot tracking (latest frame).}
+
+  - name: LDS_THUMB
+    sid: 8
+    description: "Latest LDS image thumbnail (32 x 32, 8 bit, row-major from the top-left), the SSI hazard map (32 x 32 cells, 1 bit each, row-major, MSB first) and the chosen spot's cell, every 2 s."
+    interval_ms: 2000
+    parameters:
+      - {name: lds_thumb_t_s, type: f64, unit: s, description: Exposure time of the thumbnail's frame (simulation time).}
+      - {name: lds_thumb_gsd_m, type: f32, unit: m, description: Ground size of one thumbnail cell at the image centre.}
+      - {name: lds_thumb_spot_u, type: u8, description: "Safe spot's thumbnail column (255: none)."}
+      - {name: lds_thumb_spot_v, type: u8, description: "Safe spot's thumbnail row (255: none)."}
+      - {name: lds_thumb_image, type: bytes, size: 1024, description: Thumbnail pixels.}
+      - {name: lds_hazard_map, type: bytes, size: 128, description: Hazard map bits.}
 
 events:
   # ST[05] reports: severity info -> TM[5,1], low -> [5,2], medium -> [5,3], high -> [5,4].
@@ -593,3 +633,19 @@ events:
     args:
       - {name: divert_m, type: f32, unit: m}
       - {name: reason, type: enum, enum: divert_reason}
+  - id: 26
+    name: LDS_CAMERA_SWITCH
+    severity: medium
+    description: The PCOC switched descent cameras (the active one delivered no frames).
+    args:
+      - {name: to_camera, type: u8}
+      - {name: reason, type: enum, enum: lds_switch_reason}
+  - id: 27
+    name: SAFE_SPOT
+    severity: low
+    description: Safe spot identification result (spot relative to the point under the vehicle).
+    args:
+      - {name: found, type: bool}
+      - {name: spot_e_m, type: f32, unit: m}
+      - {name: spot_n_m, type: f32, unit: m}
+      - {name: hazard_pct, type: f32, unit: "%"}

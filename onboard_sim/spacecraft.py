@@ -490,7 +490,7 @@ class Spacecraft:
             main_engine_failed_off(enabled: bool = True): the main-engine valve never opens.
             main_engine_stuck_on(enabled: bool = True): the valve stays open whatever is
                 commanded.
-            sensor_failed(sensor: "IMU"|"SSU"|"CASS"|"CASS1"|"CASS2"|"CASS3",
+            sensor_failed(sensor: "IMU"|"SSU"|"CASS"|"CASS1"|"CASS2"|"CASS3"|"LDS1"|"LDS2",
                 enabled: bool = True): the sensor gives nothing (IMU: no Δθ/Δv; SSU: no
                 solution; CASS heads read zero).
             llrf_failed(index: 1|2, enabled: bool = True): the LLRF gives no return (its
@@ -527,7 +527,7 @@ class Spacecraft:
         elif fault == "sensor_failed":
             _only(fault, params, {"sensor", "enabled"})
             sensor = params.get("sensor")
-            names = ("IMU", "SSU", "CASS", "CASS1", "CASS2", "CASS3")
+            names = ("IMU", "SSU", "CASS", "CASS1", "CASS2", "CASS3", "LDS1", "LDS2")
             if sensor not in names:
                 raise InvalidFaultParameter(
                     fault, f"sensor must be one of {', '.join(names)}, got {sensor!r}")

@@ -48,20 +48,31 @@ elevation (the orbit phases only need an early-out there).
   of the descent for the LLRF: the descent track stays within 1 km of the strip axis (the
   Moon turns under it by < 1 km across in the ~1000 s). Earlier passes run 35 km per
   revolution west of it, over the flat datum.
-* Site patch: 5 m grid, ±3 km around the site (the paper's DTM has 5 m pixels): fractal
-  roughness (1.0 m RMS, PSD ∝ k^-3, wavelengths up to 500 m) and ~60 fresh craters 10-300 m
-  across (depth/diameter 0.12-0.2), none within 80 m of the site. The site is at its stated
-  elevation exactly (its node values are offset so).
+* Site levels (issue 7, :mod:`onboard_sim._terrain_synth`): nested tiles around the site, each
+  adding one band of detail: 5 m posts over ±3 km (the paper's NAC DTM resolution; roughness
+  0.6 m RMS, Hartmann craters D ≥ 40 m, none within 80 m of the site), 0.5 m over ±400 m
+  (craters 3.9-40 m) and 5 cm over ±100 m (craters 3.9-40 m that fit in it, and the boulder
+  field above 1.5 m, power-law sizes), craters from the Hartmann production function in √2
+  bins from 3.9 m to 8 km, capped at an equilibrium density. Deterministic from the seed and
+  cached on disk (platformdirs user cache; ~10 s to build a seed, ~1 s to load). The site is
+  at its stated elevation exactly. ``TerrainConfig(site_levels=None)`` gives the issue-4 single
+  site patch instead (5 m grid, ±3 km, 1 m RMS roughness, ~60 craters 10-300 m).
+* User DTM (:func:`load_dtm`): a real site model in a ``.npy`` + JSON-sidecar format replaces
+  the 5 m base level, optionally refined by the synthetic finer levels.
+
+Landing hazards (truth): :meth:`Terrain.footprint_hazards` fits a plane to the heights under a
+3 m footprint and checks slope (≤ 12°), roughness (≤ 0.25 m off the plane) and boulders;
+:meth:`Terrain.nearest_safe_spot` searches outward for the nearest safe footprint.
 
 Crater profile (radius a, depth d, rim height hr): inside ``z = hr − (d + hr)(1 − (r/a)²)``,
 outside ``z = hr ((a/r)³ − 1/27)/(1 − 1/27)`` to r = 3a, zero beyond.
 
-Issue 7 deepens this (Hartmann crater SFD, boulders, 5 cm refinement): add patches (or a
-subclass overriding :meth:`Terrain._h_map` / ``_height_u``). The ray caster and the contact
-model use only ``_clearance``/``_height_u``, the slope bounds (``tan_slope_max`` and
-``_local_slope``) and ``min_height_m``/``max_height_m``; a new layer must keep those bounds
-true (a GridPatch computes its own), and should taper to zero at its edges (a step in height
-at a patch edge is found by the ray cast, but not guaranteed to be the first crossing).
+The ray caster and the contact model use only ``_clearance``/``_height_u``, the slope bounds
+(``tan_slope_max`` and ``_local_slope``) and ``min_height_m``/``max_height_m``; a new layer must
+keep those bounds true (a GridPatch computes its own), and should taper to zero at its edges (a
+step in height at a patch edge is found by the ray cast, but not guaranteed to be the first
+crossing). The boulders' steep flanks make the 5 cm level's slope bound large (tan ≈ 30): the
+march then relies on the local tile bounds there.
 
 Onboard terrain model (:meth:`Terrain.coarse_copy`, :func:`onboard_terrain_model`): the truth
 sampled at the nodes of one strip-aligned grid (default 500 m), values rounded to float32, as
@@ -74,15 +85,18 @@ constant angular rate in between (error < 1e-12 rad), cheap enough for every phy
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import struct
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from ._terrain_synth import Dtm, SynthConfig, SynthResult, load_or_build, read_dtm
 from .environment import R_MOON_M, moon_pa_from_i
 from .frames import Mat3, Vec3, cross, dcm_to_q, q_from_rotvec, q_to_dcm, q_to_rotvec, unit
 
@@ -104,6 +118,13 @@ TILE_CELLS = 32
 """Cells per side of the tiles of a grid patch's local slope bounds."""
 ONBOARD_SPACING_M = 500.0
 """Node spacing of the default onboard terrain model, m."""
+FOOTPRINT_RADIUS_M = 1.5
+"""Lander footprint radius for landing hazards, m (pads on a 1.34 m circle, plus pad size)."""
+SAFE_SLOPE_MAX_DEG = 12.0
+"""Largest slope of the footprint plane a landing tolerates, deg (tip-over is at 36°; the
+margin covers the touchdown dynamics the contact model does not simulate)."""
+SAFE_ROUGHNESS_MAX_M = 0.25
+"""Largest height deviation from the footprint plane (a rock or rim under a pad), m."""
 
 _DEG = math.pi / 180.0
 
@@ -343,12 +364,15 @@ class GridPatch:
         centre_e_m, centre_n_m: Map coordinates of the patch axes' origin, m.
         azimuth_deg: Direction of the x axis, deg from north through east.
         name: Label.
+        dtype: Storage type: float64 (default) or float32 (the fine site levels: 16 M nodes
+            take 64 MB instead of 128 MB; heights are offsets of a few metres, so float32
+            keeps them to ~1 µm).
     """
 
     def __init__(self, values: np.ndarray, spacing_m: float, x0_m: float, y0_m: float,
                  centre_e_m: float = 0.0, centre_n_m: float = 0.0, azimuth_deg: float = 90.0,
-                 name: str = "") -> None:
-        v = np.array(values, dtype=np.float64, order="C")
+                 name: str = "", dtype: type = np.float64) -> None:
+        v = np.array(values, dtype=dtype, order="C")
         if v.ndim != 2 or v.shape[0] < 2 or v.shape[1] < 2:
             raise ValueError("a grid patch needs a 2-D array of at least 2 × 2 heights")
         if not np.all(np.isfinite(v)):
@@ -371,7 +395,10 @@ class GridPatch:
         dvx = np.abs(np.diff(v, axis=1))
         dvy = np.abs(np.diff(v, axis=0))
         g = np.hypot(np.maximum(dvx[:-1], dvx[1:]), np.maximum(dvy[:, :-1], dvy[:, 1:]))
+        del dvx, dvy
         g *= self._inv
+        if g.dtype != np.float64:
+            g *= 1.0 + 1e-6   # float32 rounding of the differences: keep the bound a bound
         self.tan_slope_max = float(g.max())
         """Bound on the gradient magnitude of the bilinear surface (map coordinates)."""
         # Local bounds for the ray march: the max over each tile of TILE_CELLS² cells, then
@@ -515,6 +542,17 @@ class Terrain:
         """Generator parameters (:func:`generate_terrain`), else None."""
         self.craters: dict[str, list[tuple[float, float, float, float, float]]] = {}
         """Generated craters by patch name: (x, y on the patch axes m, radius, depth, rim)."""
+        self.boulders_en: np.ndarray = np.zeros((0, 4))
+        """Boulders, (n, 4): east m, north m (map), diameter m, height m."""
+        self.synth: SynthResult | None = None
+        """The site levels as generated (:mod:`onboard_sim._terrain_synth`), else None."""
+        self.dtm: Dtm | None = None
+        """The user DTM this terrain was loaded from (:func:`load_dtm`), else None."""
+
+    def __deepcopy__(self, memo: dict) -> "Terrain":
+        # The truth terrain is immutable (read-only height arrays): copies of a vehicle or a
+        # spacecraft (Monte Carlo, checkpoints) share it instead of copying ~250 MB.
+        return self
 
     # --- heights ---------------------------------------------------------------------------
 
@@ -610,6 +648,75 @@ class Terrain:
             return self.covers_map(*self.site.map_from_M(r_M))
         except ValueError:
             return False
+
+    # --- landing hazards (truth) --------------------------------------------------------------
+
+    def footprint_hazards(self, east_m: np.ndarray, north_m: np.ndarray,
+                          radius_m: float = FOOTPRINT_RADIUS_M) -> dict[str, np.ndarray]:
+        """Truth hazard figures of lander footprints centred at map points.
+
+        The footprint is the disc of ``radius_m``, sampled every ``radius_m / 6`` (~110
+        points); a plane is fitted to the heights by least squares.
+
+        Args:
+            east_m, north_m: (n,) footprint centres, map coordinates, m.
+            radius_m: Footprint radius, m (default: the pads' 1.34 m circle plus pad size).
+
+        Returns:
+            ``slope_deg`` (n,) slope of the fitted plane; ``roughness_m`` (n,) largest height
+            deviation from it; ``boulder`` (n,) bool: a boulder overlaps the disc;
+            ``safe`` (n,) bool: slope ≤ :data:`SAFE_SLOPE_MAX_DEG`, roughness ≤
+            :data:`SAFE_ROUGHNESS_MAX_M` and no boulder.
+        """
+        e = np.atleast_1d(np.asarray(east_m, dtype=float))
+        n = np.atleast_1d(np.asarray(north_m, dtype=float))
+        st = radius_m / 6.0
+        g = np.arange(-6, 7) * st
+        ox, oy = np.meshgrid(g, g)
+        keep = ox ** 2 + oy ** 2 <= radius_m ** 2 + 1e-9
+        ox, oy = ox[keep], oy[keep]
+        a = np.column_stack([np.ones_like(ox), ox, oy])
+        pinv = np.linalg.pinv(a)                    # (3, k)
+        h = self.heights_m(e[:, None] + ox[None, :], n[:, None] + oy[None, :])  # (n, k)
+        coef = h @ pinv.T                           # (n, 3)
+        res = h - coef @ a.T
+        slope = np.degrees(np.arctan(np.hypot(coef[:, 1], coef[:, 2])))
+        rough = np.max(np.abs(res), axis=1)
+        b = self.boulders_en
+        if len(b):
+            d = np.hypot(e[:, None] - b[None, :, 0], n[:, None] - b[None, :, 1])
+            boulder = np.any(d < radius_m + 0.5 * b[None, :, 2], axis=1)
+        else:
+            boulder = np.zeros(e.shape, dtype=bool)
+        safe = (slope <= SAFE_SLOPE_MAX_DEG) & (rough <= SAFE_ROUGHNESS_MAX_M) & ~boulder
+        return {"slope_deg": slope, "roughness_m": rough, "boulder": boulder, "safe": safe}
+
+    def is_safe(self, east_m: float, north_m: float,
+                radius_m: float = FOOTPRINT_RADIUS_M) -> bool:
+        """A footprint at (east, north) is hazard-free (:meth:`footprint_hazards`)."""
+        return bool(self.footprint_hazards(np.array([east_m]), np.array([north_m]),
+                                           radius_m)["safe"][0])
+
+    def nearest_safe_spot(self, east_m: float, north_m: float, max_radius_m: float = 20.0,
+                          step_m: float = 0.5, radius_m: float = FOOTPRINT_RADIUS_M
+                          ) -> tuple[float, float] | None:
+        """Nearest hazard-free footprint centre to (east, north) on a ``step_m`` grid within
+        ``max_radius_m`` (truth: what a perfect safe-spot identification would choose), or
+        None. Candidates are checked in order of distance, in batches."""
+        k = int(max_radius_m / step_m)
+        g = np.arange(-k, k + 1) * step_m
+        ox, oy = np.meshgrid(g, g)
+        r = np.hypot(ox, oy).ravel()
+        order = np.argsort(r, kind="stable")
+        order = order[r[order] <= max_radius_m]
+        ox, oy = ox.ravel()[order], oy.ravel()[order]
+        for i in range(0, len(ox), 256):
+            ce, cn = east_m + ox[i:i + 256], north_m + oy[i:i + 256]
+            ok = self.footprint_hazards(ce, cn, radius_m)["safe"]
+            if np.any(ok):
+                j = int(np.argmax(ok))
+                return float(ce[j]), float(cn[j])
+        return None
 
     # --- ray cast --------------------------------------------------------------------------
 
@@ -860,6 +967,10 @@ class TerrainConfig:
         site_crater_depth_ratio: (min, max) depth / diameter.
         site_clear_radius_m: No small crater's skirt within this of the site, m.
         rim_ratio: Rim height / depth.
+        site_levels: The nested site levels (5 m base, 0.5 m, 5 cm with boulders; Hartmann
+            craters; :mod:`onboard_sim._terrain_synth`), which replace the single site patch
+            above (whose other ``site_*`` fields are then unused; ``site_half_size_m`` 0
+            still means no site relief at all); None: the single site patch.
     """
 
     track_azimuth_deg: float = DEFAULT_TRACK_AZIMUTH_DEG
@@ -887,6 +998,7 @@ class TerrainConfig:
     site_crater_depth_ratio: tuple[float, float] = (0.12, 0.20)
     site_clear_radius_m: float = 80.0
     rim_ratio: float = 0.2
+    site_levels: SynthConfig | None = SynthConfig()
 
 
 def crater_profile(r_m: np.ndarray, radius_m: float, depth_m: float, rim_m: float) -> np.ndarray:
@@ -968,6 +1080,14 @@ def generate_terrain(site: LandingSite, config: TerrainConfig = TerrainConfig(),
     vals *= w
     patches.append(GridPatch(vals, dx, x0, y0, 0.0, 0.0, cfg.track_azimuth_deg, "strip"))
     strip_craters = craters
+    # -- site levels (issue 7): nested 5 m / 0.5 m / 5 cm tiles, cached on disk.
+    if cfg.site_levels is not None and cfg.site_half_size_m > 0:
+        res = load_or_build(int(seed), cfg.site_levels)
+        terr = _terrain_from_levels(site, patches, res, f"synthetic mare seed {seed}")
+        terr.craters["strip"] = strip_craters
+        terr.seed = int(seed)
+        terr.config = cfg
+        return terr
     # -- site patch: axes x east, y south (azimuth 90°), site at 0.
     if cfg.site_half_size_m > 0:
         ds = cfg.site_spacing_m
@@ -1012,11 +1132,90 @@ def generate_terrain(site: LandingSite, config: TerrainConfig = TerrainConfig(),
     return terr
 
 
+def _terrain_from_levels(site: LandingSite, patches: list[GridPatch], res: SynthResult,
+                         name: str) -> Terrain:
+    """A terrain of ``patches`` (the strip) plus the synthesized site levels of ``res``."""
+    cfg = res.config
+    out = list(patches)
+    craters: dict[str, list] = {}
+    for lev, vals, cr in zip(cfg.levels, res.values, res.craters):
+        dt = np.float32 if lev.dtype == "float32" else np.float64
+        out.append(GridPatch(vals, lev.spacing_m, -lev.half_size_m, -lev.half_size_m, 0.0, 0.0,
+                             90.0, lev.name, dtype=dt))
+        craters[lev.name] = [tuple(float(x) for x in row) for row in cr]
+    terr = Terrain(site, out, name)
+    terr.craters.update(craters)
+    b = np.asarray(res.boulders, dtype=float).reshape(-1, 4)
+    # patch axes (x east, y south) → (east, north)
+    terr.boulders_en = np.column_stack([b[:, 0], -b[:, 1], b[:, 2], b[:, 3]])
+    # the patches hold their own copies of the heights: keep only the crater and boulder lists
+    terr.synth = dataclasses.replace(res, values=[])
+    return terr
+
+
 @functools.lru_cache(maxsize=4)
 def default_terrain(seed: int = 0) -> Terrain:
-    """Truth terrain around :func:`default_site` (deterministic, cached per seed; ~0.5 s to
-    build, 20 MB)."""
+    """Truth terrain around :func:`default_site` (deterministic, cached per seed in memory and
+    on disk: the first build of a seed takes ~10 s, a cached start ~1 s; ~250 MB in memory,
+    most of it the 5 cm detail level)."""
     return generate_terrain(default_site(), TerrainConfig(), seed)
+
+
+def load_dtm(path: str, site: LandingSite | None = None, *, refine: bool = True,
+             strip_seed: int | None = 0, seed: int = 0,
+             synth: SynthConfig | None = None) -> Terrain:
+    """Truth terrain from a user DTM (a real site model, e.g. a PDS NAC DTM converted to the
+    documented ``.npy`` + JSON format of :func:`onboard_sim._terrain_synth.read_dtm`).
+
+    The DTM is resampled onto the base level (5 m, ±3 km by default) around the site, tapered
+    to the site elevation over the level's taper width at its edges (outside the DTM, the site
+    elevation); with ``refine`` the finer synthetic levels (0.5 m, 5 cm, Hartmann craters below
+    40 m, boulders) are added on top, as the paper super-resolved its 5 m NAC DTM to 5 cm.
+
+    Args:
+        path: DTM file (``.npy`` or ``.npz``) with its ``.json`` sidecar.
+        site: Landing site; default: the DTM centre, at the DTM's height there.
+        refine: Add the synthetic detail levels.
+        strip_seed: Seed of the synthetic track strip for the Braking/Approach LLRF (the DTM
+            covers only the site); None: flat datum beyond the DTM.
+        seed: Seed of the detail levels.
+        synth: Level parameters (default :class:`SynthConfig`).
+
+    Raises:
+        ValueError: The file or its sidecar is unusable (the message says why).
+    """
+    dtm: Dtm = read_dtm(path)
+    cfg = synth or SynthConfig()
+    from ._terrain_synth import resample_to_level, smoothstep_taper, synthesize
+
+    centre = LandingSite(dtm.center_lat_deg, dtm.center_lon_deg, 0.0)
+    if site is None:
+        r, c = dtm.heights_m.shape
+        h0 = float(dtm.heights_m[(r - 1) // 2, (c - 1) // 2]) if r % 2 and c % 2 else float(
+            np.mean(dtm.heights_m[(r - 1) // 2:r // 2 + 1, (c - 1) // 2:c // 2 + 1]))
+        site = LandingSite(dtm.center_lat_deg, dtm.center_lon_deg, h0, f"DTM {path}")
+    se, sn = centre.map_from_M(site.M_from_map(0.0, 0.0, site.elevation_m))
+    base = cfg.levels[0]
+    vals, inside = resample_to_level(dtm, se, sn, base)
+    vals = np.where(inside, vals - site.elevation_m, 0.0)
+    c = vals.shape[0] // 2
+    vals -= vals[c, c]
+    ax = -base.half_size_m + base.spacing_m * np.arange(vals.shape[0])
+    t = smoothstep_taper(ax, ax[0], ax[-1], base.taper_m)
+    vals *= np.outer(t, t)
+    if refine:
+        res = synthesize(seed, cfg, base_values=vals)
+    else:
+        res = SynthResult([vals], [np.zeros((0, 5))], np.zeros((0, 4)),
+                          dataclasses.replace(cfg, levels=cfg.levels[:1]), seed)
+    patches: list[GridPatch] = []
+    if strip_seed is not None:
+        strip = generate_terrain(site, TerrainConfig(site_half_size_m=0.0, site_levels=None),
+                                 strip_seed)
+        patches = list(strip.patches)
+    terr = _terrain_from_levels(site, patches, res, f"DTM {Path(path).name}")
+    terr.dtm = dtm
+    return terr
 
 
 ONBOARD_TERRAIN_MODELS: dict[int, tuple[int, float]] = {1: (0, ONBOARD_SPACING_M),

@@ -42,11 +42,20 @@ Descent (issue 4):
   1..4 (10 Hz) sampled in :meth:`Vehicle.read_sensors` (``SensorFrame.llrf``, ``.slrf``).
 * Contact (:class:`onboard_sim.contact.ContactModel`) after every physics step: touchdown record,
   then the vehicle held on the surface; the contact's Δv goes into the accelerometer.
-* Descent cameras (:class:`DescentCamera`): a measurement model standing in for the LDS image
-  processing of issue 7: the terrain-relative lateral velocity in the local ENU with a bias and
-  noise bounded by ``LdsConfig.error_max_mps`` (paper: ≤ 0.1 m/s), and the vector to the safe
-  spot (the landing site moved by ``LdsConfig.safe_spot_offset_en_m``) between
-  ``min_altitude_m`` and ``max_altitude_m`` of the CoM above the terrain.
+* Descent cameras, two ways (``VehicleConfig.lds_source``):
+
+  - "model" (default, fast for long runs): :class:`DescentCamera`, a measurement model of the
+    LDS image processing: the terrain-relative lateral velocity in the local ENU with a bias
+    and noise bounded by ``LdsConfig.error_max_mps`` (paper: ≤ 0.1 m/s), and the vector to the
+    safe spot between ``min_altitude_m`` and ``max_altitude_m`` of the CoM above the terrain.
+    The spot (issue 7) is the truth terrain's nearest hazard-free footprint
+    (:meth:`onboard_sim.terrain.Terrain.nearest_safe_spot`) to the point
+    ``LdsConfig.safe_spot_offset_en_m`` from the one under the vehicle, i.e. what a perfect
+    safe-spot identification picks there (the offset point itself on a terrain without the
+    synthetic boulder field).
+  - "cameras": the two LDS cameras of :mod:`onboard_sim.cameras` (``SensorFrame.lds_frames``:
+    the truth poses of a sample, rendered when the flight software's PCOC reads a camera,
+    :mod:`onboard_sim.fsw.vision`); ``SensorFrame.lds`` is then None.
 """
 
 from __future__ import annotations
@@ -74,8 +83,19 @@ from .environment import (
     sun_direction_I,
     sun_position_moon_centred_m,
 )
+from .cameras import LdsCameraConfig
 from .errors import ConfigurationError
-from .frames import Vec3, angle_between, mat_vec, q_conj, q_mul, q_to_rotvec, rotate, rotate_inv
+from .frames import (
+    Vec3,
+    angle_between,
+    mat_vec,
+    q_conj,
+    q_mul,
+    q_to_dcm,
+    q_to_rotvec,
+    rotate,
+    rotate_inv,
+)
 from .gravity import HeldPerturbation, SphericalHarmonicGravity
 from .mass_properties import (
     DRY_CM_B_M,
@@ -101,6 +121,7 @@ from .sensors import (
 from .slosh import SloshModel
 
 if TYPE_CHECKING:
+    from .cameras import LdsCameras, LdsFrames
     from .contact import ContactModel
     from .rangefinders import Llrf, RangeReading, Slrf
     from .terrain import MoonFrame, Terrain
@@ -140,6 +161,8 @@ class LdsConfig:
             ``ssid_altitude_m``), m: the hazard-free spot nearest the aim point.
         ssid_altitude_m: Safe-spot identification runs below this, m.
         spot_sigma_m: Noise of the safe-spot vector per axis, m.
+        truth_safe_spot: Move the spot to the nearest hazard-free footprint of the truth
+            terrain (within 20 m of the offset point); False: the offset point as is.
     """
 
     rate_hz: float = 5.0
@@ -149,6 +172,7 @@ class LdsConfig:
     noise_sigma_mps: float = 0.02
     error_max_mps: float = 0.1
     safe_spot_offset_en_m: tuple[float, float] = (8.0, -6.0)
+    truth_safe_spot: bool = True
     ssid_altitude_m: float = 80.0
     spot_sigma_m: float = 0.2
 
@@ -202,6 +226,12 @@ class VehicleConfig:
         terrain_seed: Seed of the truth terrain (:func:`onboard_sim.terrain.default_terrain`);
             None: no terrain, rangefinders, contact or cameras.
         lds: Descent-camera measurement model.
+        lds_source: "model" (:class:`DescentCamera`, ``SensorFrame.lds``) or "cameras" (the
+            rendered LDS cameras, ``SensorFrame.lds_frames``, processed by the flight
+            software's PCOC task).
+        lds_cameras: The rendered cameras (intrinsics, mounting, noise, Sun override).
+        terrain_dtm_path: A user DTM (:func:`onboard_sim.terrain.load_dtm`) instead of the
+            synthetic site, refined with the synthetic detail levels of ``terrain_seed``.
     """
 
     dry_mass_kg: float = 210.0
@@ -229,6 +259,9 @@ class VehicleConfig:
     mass_update_s: float = 0.1
     terrain_seed: int | None = 0
     lds: LdsConfig = field(default_factory=LdsConfig)
+    lds_source: str = "model"
+    lds_cameras: LdsCameraConfig = field(default_factory=LdsCameraConfig)
+    terrain_dtm_path: str | None = None
 
 
 @dataclass(frozen=True)
@@ -246,7 +279,9 @@ class SensorFrame:
         imu: Integrated IMU output over the cycle that just ended, or None (IMU failed).
         llrf: LLRF 1 and 2 readings, or None (no rangefinders modelled).
         slrf: SLRF 1..4 readings, or None.
-        lds: Descent-camera output, or None.
+        lds: Descent-camera output (measurement model), or None.
+        lds_frames: The cameras' truth poses at this sample, rendered on demand
+            (:class:`onboard_sim.cameras.LdsFrames`), or None (``lds_source`` "model").
     """
 
     t_ns: int
@@ -259,6 +294,7 @@ class SensorFrame:
     llrf: tuple[RangeReading, RangeReading] | None = None
     slrf: tuple[RangeReading, RangeReading, RangeReading, RangeReading] | None = None
     lds: LdsReading | None = None
+    lds_frames: LdsFrames | None = None
 
 
 MASS_UPDATE_KG = 0.01
@@ -266,7 +302,7 @@ MASS_UPDATE_KG = 0.01
 since the last update (and ``mass_update_s`` has passed): 10 Hz in a main-engine burn, rarely in
 RCT limit cycles. 10 g moves the CoM by < 0.02 mm."""
 
-SENSOR_NAMES = ("IMU", "SSU", "CASS", "CASS1", "CASS2", "CASS3")
+SENSOR_NAMES = ("IMU", "SSU", "CASS", "CASS1", "CASS2", "CASS3", "LDS1", "LDS2")
 """Sensors :meth:`Vehicle.set_sensor_failed` knows."""
 
 
@@ -323,6 +359,15 @@ class DescentCamera:
             oe, on = cfg.safe_spot_offset_en_m
             g = (r_M[0] + oe * e[0] + on * nn[0], r_M[1] + oe * e[1] + on * nn[1],
                  r_M[2] + oe * e[2] + on * nn[2])
+            if cfg.truth_safe_spot and len(self.terrain.boulders_en):
+                site = self.terrain.site
+                try:
+                    me, mn = site.map_from_M(g)
+                    best = self.terrain.nearest_safe_spot(me, mn, 20.0, 0.5)
+                except ValueError:
+                    best = None
+                if best is not None:
+                    g = site.M_from_map(best[0], best[1], 0.0)
             gn = math.sqrt(g[0] ** 2 + g[1] ** 2 + g[2] ** 2)
             k = (R_MOON_M + self.terrain.height_at_M(g)) / gn
             self.spot_M = (g[0] * k, g[1] * k, g[2] * k)
@@ -413,19 +458,35 @@ class Vehicle:
         self.slrfs: tuple[Slrf, Slrf, Slrf, Slrf] | None = None
         self.contact: ContactModel | None = None
         self.camera: DescentCamera | None = None
+        self.lds_cameras: LdsCameras | None = None
+        self._lds_failed = [False, False]
+        if config.lds_source not in ("model", "cameras"):
+            raise ConfigurationError(f"lds_source must be 'model' or 'cameras', got "
+                                     f"{config.lds_source!r}")
         if config.terrain_seed is not None:
             from .contact import ContactModel
             from .rangefinders import make_llrfs, make_slrfs
-            from .terrain import MoonFrame, default_terrain
+            from .terrain import MoonFrame, default_terrain, load_dtm
 
             l_seq, r_seq, cam_seq = a_seq.spawn(3)
-            self.terrain = default_terrain(int(config.terrain_seed))
+            if config.terrain_dtm_path:
+                self.terrain = load_dtm(config.terrain_dtm_path, seed=int(config.terrain_seed))
+            else:
+                self.terrain = default_terrain(int(config.terrain_seed))
             self.moon_frame = MoonFrame(self.epoch_ns)
             self.llrfs = make_llrfs(l_seq)
             self.slrfs = make_slrfs(r_seq)
             self.contact = ContactModel(self.terrain, self.moon_frame)
-            self.camera = DescentCamera(config.lds, self.terrain,
-                                        np.random.Generator(np.random.PCG64(cam_seq)))
+            if config.lds_source == "cameras":
+                from .cameras import LdsCameras
+
+                # own stream, spawned from the model's: the model's draws stay as they were
+                (lds_seq,) = cam_seq.spawn(1)
+                self.lds_cameras = LdsCameras(config.lds_cameras, self.terrain, self.epoch_ns,
+                                              np.random.Generator(np.random.PCG64(lds_seq)))
+            else:
+                self.camera = DescentCamera(config.lds, self.terrain,
+                                            np.random.Generator(np.random.PCG64(cam_seq)))
         self._star_period_ns = max(1, int(round(1e9 / config.star.rate_hz)))
         self._star_last: StarReading | None = None
         self._star_next_ns = 0
@@ -514,8 +575,26 @@ class Vehicle:
             self.cass.head_failed = [bool(failed)] * 3
         elif name in ("CASS1", "CASS2", "CASS3"):
             self.cass.head_failed[int(name[-1]) - 1] = bool(failed)
+        elif name in ("LDS1", "LDS2"):
+            self.set_camera_failed(int(name[-1]), failed)
         else:
             raise ValueError(f"unknown sensor {sensor!r}; known: {', '.join(SENSOR_NAMES)}")
+
+    def set_camera_failed(self, index: int, failed: bool = True) -> None:
+        """Fail (or restore) descent camera ``index`` (1 or 2): it delivers no frame (sim
+        control; the measurement model, ``lds_source`` "model", has no separate cameras: a
+        failure of either makes it invalid).
+
+        Raises:
+            ValueError: index not 1 or 2.
+        """
+        if index not in (1, 2):
+            raise ValueError(f"LDS camera index must be 1 or 2, got {index!r}")
+        self._lds_failed[index - 1] = bool(failed)
+        if self.lds_cameras is not None:
+            self.lds_cameras.set_failed(index, failed)
+        if self.camera is not None:
+            self.camera.failed = all(self._lds_failed)
 
     def set_llrf_power(self, index: int, on: bool) -> None:
         """Switch LLRF ``index`` (1 or 2) on or off (a command relayed by the flight software).
@@ -558,6 +637,7 @@ class Vehicle:
         if self.star.failed:
             out.append("SSU")
         out += [f"CASS{k + 1}" for k, f in enumerate(self.cass.head_failed) if f]
+        out += [f"LDS{k + 1}" for k, f in enumerate(self._lds_failed) if f]
         return out
 
     def clear_faults(self) -> None:
@@ -575,6 +655,8 @@ class Vehicle:
         for units in (self.llrfs or (), self.slrfs or ()):
             for u in units:
                 u.failed = False
+        for k in (1, 2):
+            self.set_camera_failed(k, False)
 
     # --- physics -----------------------------------------------------------------------------
 
@@ -767,7 +849,7 @@ class Vehicle:
                                           self.time_ns)
         star = self._star_last
         self._update_power(sun_B, lit, ds)
-        llrf = slrf = lds = None
+        llrf = slrf = lds = lds_frames = None
         mf = self.moon_frame
         if mf is not None and self.terrain is not None:
             from .rangefinders import read_all
@@ -783,8 +865,11 @@ class Vehicle:
                 vr = (v[0] - (om[1] * r[2] - om[2] * r[1]), v[1] - (om[2] * r[0] - om[0] * r[2]),
                       v[2] - (om[0] * r[1] - om[1] * r[0]))
                 lds = self.camera.read(t, mat_vec(M, r), mat_vec(M, vr))
+            if self.lds_cameras is not None:
+                C_MB = np.array(M) @ np.array(q_to_dcm(q))
+                lds_frames = self.lds_cameras.snapshot(t, mat_vec(M, r), C_MB, cm)
         return SensorFrame(self.time_ns, gyro, cass, star, self.solar_power_w,
-                           self.battery_soc_pct, imu, llrf, slrf, lds)
+                           self.battery_soc_pct, imu, llrf, slrf, lds, lds_frames)
 
     def _update_power(self, sun_B: Vec3, lit: bool, sun_dist_m: float) -> None:
         p = self.config.power

@@ -19,7 +19,9 @@ Paper ("Descent GNC", "Braking, Approach and Turn phases", "Terminal Descent pha
   TRN frame (plane fitted to the four ground points) and a Kalman filter on altitude and sink
   rate (IMU vertical acceleration as input, SLRF plane height as measurement); the lateral
   velocity from the descent cameras (``SensorFrame.lds``, an
-  :class:`onboard_sim.vehicle.LdsReading`; until issue 7 a measurement model) is
+  :class:`onboard_sim.vehicle.LdsReading` of the measurement model, or, with the rendered
+  cameras, ``SensorFrame.lds_frames`` processed by the PCOC task
+  :class:`onboard_sim.fsw.vision.VisionPipeline` into the same fields) is
   nulled by tilting the thrust; then, if propellant allows, a divert of up to ``divert_max_m``
   to the camera's safe spot; position hold above it.
 * ``VERTICAL``: from ``vertical_start_m``: vertical descent with the main engine pulsed (one
@@ -64,6 +66,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 
+import numpy as np
+
 from ..actuators import ThrusterSpec
 from ..environment import R_MOON_M
 from ..errors import EXECUTION_ERROR, FSW_PRECONDITION_NOT_MET, CommandRejected
@@ -99,6 +103,7 @@ from .navigation import (
     enu_basis_M,
     site_vector_M,
 )
+from .vision import FrameGeometry, VisionConfig, VisionPipeline
 from .predescent import (
     ARM_REQUIRED,
     BrakingTable,
@@ -194,8 +199,11 @@ class DescentConfig:
         me_cutoff_m: Main-engine cut-off clearance, m.
         rct_cutoff_m: RCT cut-off clearance, m (free fall below).
         sink_gain: Sink-rate loop gain, 1/s.
-        lat_vel_gain: Lateral velocity loop gain, 1/s.
-        lat_pos_gain: Lateral position loop gain, 1/s.
+        lat_vel_gain: Lateral velocity loop gain, 1/s (0.4, was 0.6: the attitude reverses a
+            7° tilt at ~1.5 deg/s, in ~9 s; with 0.6 a divert still moving when the hover
+            above the vertical-descent start began could limit-cycle there, ±5 m, until the
+            propellant ran out — seen on the issue-7 terrain).
+        lat_pos_gain: Lateral position loop gain, 1/s (0.15, was 0.25, same reason).
         lat_speed_max_mps: Largest lateral speed commanded in a divert, m/s.
         tilt_max_deg: Largest tilt of the thrust from the vertical in Terminal, deg.
         latkill_done_mps: Lateral velocity kill done below this speed ...
@@ -220,6 +228,7 @@ class DescentConfig:
         mass_tau_s: Time constant of the accelerometer mass estimate, s.
         mass_update_s: CoM/inertia update interval, s.
         mass_model: The FSW's mass-properties model.
+        vision: The PCOC image processing (used when the sensor frames carry camera frames).
     """
 
     nav_gravity_degree: int = 20
@@ -248,8 +257,8 @@ class DescentConfig:
     me_cutoff_m: float = 1.3
     rct_cutoff_m: float = 0.15
     sink_gain: float = 1.2
-    lat_vel_gain: float = 0.6
-    lat_pos_gain: float = 0.25
+    lat_vel_gain: float = 0.4
+    lat_pos_gain: float = 0.15
     lat_speed_max_mps: float = 1.0
     tilt_max_deg: float = 10.0
     latkill_done_mps: float = 0.1
@@ -275,6 +284,7 @@ class DescentConfig:
     mass_tau_s: float = 20.0
     mass_update_s: float = 5.0
     mass_model: MassModel = field(default_factory=MassModel)
+    vision: VisionConfig = field(default_factory=VisionConfig)
 
 
 @dataclass(frozen=True)
@@ -554,6 +564,10 @@ class DescentGnc:
         self.trn_normal_T: Vec3 | None = None
         self._lds_stamp: int | None = None
         self.lds_valid = False
+        self.vision = VisionPipeline(config.vision)
+        """PCOC image processing (runs only on camera frames, ``lds_source`` "cameras")."""
+        self._lds_last: object | None = None
+        self._lds_source = "NONE"
         self.spot_T: tuple[float, float] | None = None
         self._spot_n = 0
         self.divert_target_T: tuple[float, float] | None = None
@@ -910,6 +924,12 @@ class DescentGnc:
         self._llrf_cycle(t_ns, q_est, frame)
         if self.enu_T is not None:
             self._terminal_nav(t_ns, q_est, frame, dv_B)
+        elif getattr(frame, "lds_frames", None) is not None:
+            # before the TRN frame: low-rate frames for the thumbnails only
+            self._lds_source = "CAMERAS"
+            self.vision.cycle(t_ns, frame.lds_frames, None, terminal=False)  # type: ignore
+            self.events.extend(self.vision.events)
+            self.vision.events = []
 
     def _hold_on_surface(self, now: float) -> None:
         # Landed: the navigated position stays Moon-fixed.
@@ -1041,6 +1061,12 @@ class DescentGnc:
             kf.update(h_cm - self._pad_depth(q_est, up_I))
         # cameras: lateral velocity and safe spot
         lds = getattr(frame, "lds", None)
+        frames = getattr(frame, "lds_frames", None)
+        if frames is not None:
+            lds = self._vision_cycle(t_ns, q_est, frames, now, up_I, g)
+        elif lds is not None:
+            self._lds_source = "MODEL"
+        self._lds_last = lds
         self.lds_valid = False
         if lds is not None and getattr(lds, "valid", False):
             stamp = getattr(lds, "t_ns", None)
@@ -1062,6 +1088,36 @@ class DescentGnc:
                         w = 1.0 / self._spot_n
                         self.spot_T = (self.spot_T[0] + w * (s[0] - self.spot_T[0]),
                                        self.spot_T[1] + w * (s[1] - self.spot_T[1]))
+
+    def _vision_cycle(self, t_ns: int, q_est: Quat, frames: object, now: float, up_I: Vec3,
+                      g_I: Vec3) -> object:
+        """Hand the PCOC this cycle's camera sample with the navigation data of the instant
+        (issue 7): IMU horizontal Δv, attitude, SLRF height and plane, Sun elevation."""
+        nav = self.nav
+        assert nav is not None
+        cfg = self.config
+        self._lds_source = "CAMERAS"
+        vis = self.vision
+        sa = nav.sensed_accel_I
+        a_T = self._to_T((sa[0] + g_I[0], sa[1] + g_I[1], sa[2] + g_I[2]), now)
+        vis.log_dv(t_ns, a_T[0] * self.dt, a_T[1] * self.dt)
+        cols = [self._to_T(rotate(q_est, ax), now)
+                for ax in ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))]
+        R_TB = [[cols[j][i] for j in range(3)] for i in range(3)]
+        kf = self.kf
+        h_cm = (kf.h + self._pad_depth(q_est, up_I)) if kf.initialised else math.nan
+        s_T = self._to_T(self._sun_I, now)
+        el = math.degrees(math.asin(max(-1.0, min(1.0, s_T[2] / max(1e-12, norm(s_T))))))
+        geom = FrameGeometry(np.array(R_TB), self.cm_B_m, h_cm,
+                             self.trn_normal_T or (0.0, 0.0, 1.0),
+                             bool(self.slrf_acquired and math.isfinite(h_cm)), el)
+        if self.latkill_done or (kf.initialised and kf.h < cfg.divert_decide_m + 25.0):
+            vis.request_ssi()
+        terminal = self.phase in (DescentPhase.TERMINAL, DescentPhase.VERTICAL)
+        out = vis.cycle(t_ns, frames, geom, terminal=terminal)
+        self.events.extend(vis.events)
+        vis.events = []
+        return out
 
     def _pad_depth(self, q_est: Quat, up_I: Vec3) -> float:
         """Depth of the lowest footpad below the CoM along the vertical, m."""
@@ -1379,12 +1435,12 @@ class DescentGnc:
             if self.phase is DescentPhase.TERMINAL and h <= cfg.vertical_start_m and not holding:
                 self._set_phase(DescentPhase.VERTICAL, t_ns)
             elif self.phase is DescentPhase.VERTICAL and h <= cfg.rct_cutoff_m:
-                self._store_air(v_T, w_est)
+                self._store_air(v_T, w_est, t_ns)
                 self._set_phase(DescentPhase.FREE_FALL, t_ns)
                 return DescentOutput(Reference(q_est), all_off=True)
             if self._check_touchdown(t_ns, q_est, w_est, powered=True):
                 return DescentOutput(Reference(q_est), all_off=True)
-        self._store_air(v_T, w_est)
+        self._store_air(v_T, w_est, t_ns)
         allow_me = not (self.phase is DescentPhase.VERTICAL and h <= cfg.me_cutoff_m)
         return self._rct_out(q, thrust, inner_pairs, active, passive, allow_me)
 
@@ -1440,9 +1496,14 @@ class DescentGnc:
             self.divert_info = {"divert_m": 0.0, "reason": reason, "spot_m": dist}
             self.events.append(("DIVERT", dict(self.divert_info)))
 
-    def _store_air(self, v_T: Vec3, w_est: Vec3) -> None:
+    def _store_air(self, v_T: Vec3, w_est: Vec3, t_ns: int | None = None) -> None:
         vv = self.kf.v if self.kf.initialised else v_T[2]
         self._last_air = (-vv, math.hypot(v_T[0], v_T[1]), math.degrees(norm(w_est)))
+        self._last_air_t_ns = t_ns
+
+    _last_air_t_ns: int | None = None
+    _air_pending: tuple[tuple[float, float, float], int] | None = None
+    _first_high_t_ns: int | None = None
 
     def _check_touchdown(self, t_ns: int, q_est: Quat, w_est: Vec3, powered: bool = False
                          ) -> bool:
@@ -1461,9 +1522,26 @@ class DescentGnc:
             if not powered:
                 p_T, v_T = self.nav_T(t_ns * 1e-9)
                 if f < 0.5 * cfg.td_accel_mps2:
-                    self._store_air(v_T, w_est)
+                    # A free-fall sample is kept only once the next cycle is still free fall:
+                    # a contact late in a cycle leaves its mean specific force low while its
+                    # gyro rate and velocity already carry the settling of the pads on the
+                    # ground's plane (issue 7: rough pad-scale terrain showed it).
+                    if self._air_pending is not None:
+                        self._last_air, self._last_air_t_ns = self._air_pending
+                    vv = self.kf.v if self.kf.initialised else v_T[2]
+                    self._air_pending = ((-vv, math.hypot(v_T[0], v_T[1]),
+                                          math.degrees(norm(w_est))), t_ns)
+                else:
+                    self._air_pending = None
+                    if self._first_high_t_ns is None:
+                        self._first_high_t_ns = t_ns
             return False
         vv, vl, rate = self._last_air
+        if not powered and self._last_air_t_ns is not None and self._first_high_t_ns is not None:
+            # sink speed carried by free fall from that sample to the contact (≈ one cycle
+            # before the first cycle with the surface's push in it)
+            dt_fall = (self._first_high_t_ns - self.period_ns - self._last_air_t_ns) * 1e-9
+            vv += G_MOON_MPS2 * max(0.0, dt_fall)
         self.touchdown = {"t_ns": t_ns, "v_vertical_mps": vv, "v_lateral_mps": vl,
                           "rate_dps": rate}
         self.events.append(("TOUCHDOWN", {"v_vertical_mps": vv, "v_lateral_mps": vl,
@@ -1515,4 +1593,22 @@ class DescentGnc:
             "tdd_vv_mps": self.kf.v if self.kf.initialised else math.nan,
             "touchdown_detected": self.touchdown is not None,
             "predescent_steps": self.steps,
+            **self._lds_telemetry(),
         }
+
+    def _lds_telemetry(self) -> dict[str, float | int | bool | str | bytes]:
+        """The LDS / LDS_THUMB packets' parameters (issue 7)."""
+        lds = self._lds_last
+        spot = getattr(lds, "spot_rel_en_m", None) if lds is not None else None
+        valid = bool(getattr(lds, "valid", False)) if lds is not None else False
+        v = getattr(lds, "v_lateral_en_mps", (math.nan, math.nan)) if valid else (math.nan,
+                                                                                 math.nan)
+        out: dict[str, float | int | bool | str | bytes] = {
+            "lds_source": self._lds_source, "lds_valid": valid,
+            "lds_vel_e_mps": v[0], "lds_vel_n_mps": v[1],
+            "lds_spot_e_m": spot[0] if spot is not None else math.nan,
+            "lds_spot_n_m": spot[1] if spot is not None else math.nan,
+            "lds_camera_active": 0, "lds1_healthy": True, "lds2_healthy": True}
+        if self._lds_source == "CAMERAS":
+            out.update(self.vision.telemetry())
+        return out

@@ -33,7 +33,8 @@ SITE = default_site()
 SMALL = TerrainConfig(strip_uprange_m=50e3, strip_downrange_m=10e3, strip_half_width_m=8e3,
                       strip_taper_m=2e3, strip_craters=3, strip_crater_keepout_m=2e3,
                       site_half_size_m=500.0, site_taper_m=100.0, site_craters=5,
-                      site_crater_d_m=(10.0, 60.0), site_clear_radius_m=40.0)
+                      site_crater_d_m=(10.0, 60.0), site_clear_radius_m=40.0,
+                      site_levels=None)
 
 
 def _ray_sphere(o: np.ndarray, d: np.ndarray, radius: float) -> float:
@@ -104,11 +105,14 @@ def test_same_seed_same_terrain_other_seed_differs() -> None:
 
 def test_default_terrain_is_mare_like_and_the_site_landable() -> None:
     """Site at its elevation exactly; relief along the track of order 100 m; gentle slopes at
-    the 5 m scale near the site (RMS < 6°), < 10° within the 80 m crater-free radius; a few
-    craters along the track and near the site; bounded heights."""
+    the 5 m scale (RMS < 6°), < 10° within 60 m of the site (no crater of 40 m or more within
+    80 m); nested 5 m / 0.5 m / 5 cm site levels with Hartmann craters and a boulder field;
+    most 3 m footprints near the site within the landing limits; bounded heights."""
     t = default_terrain(0)
     assert t.height_m(0.0, 0.0) == SITE.elevation_m
-    strip, site = t.patches
+    strip, site, fine, detail = t.patches
+    assert [p.spacing_m for p in (site, fine, detail)] == [5.0, 0.5, 0.05]
+    assert detail.nx == detail.ny == 4001 and detail.values.dtype == np.float32
     assert 50.0 < float(np.std(strip.values)) < 300.0
     rng = np.random.default_rng(5)
     pts = rng.uniform(-2000.0, 2000.0, (400, 2))
@@ -117,7 +121,12 @@ def test_default_terrain_is_mare_like_and_the_site_landable() -> None:
     near = [t.slope_deg(r * math.cos(a), r * math.sin(a), 5.0)
             for r in (0.0, 20.0, 40.0, 60.0) for a in np.linspace(0, 2 * math.pi, 8)]
     assert max(near) < 10.0
-    assert len(t.craters["strip"]) == 12 and len(t.craters["site"]) == 60
+    assert len(t.craters["strip"]) == 12
+    assert len(t.craters["site"]) > 500 and len(t.craters["site_fine"]) > 500
+    assert min(c[2] for c in t.craters["site_fine"]) >= 3.9 / 2
+    assert 30 <= len(t.boulders_en) <= 150        # 0.002 m⁻² above 1.5 m on (2 × 90 m)²
+    hz = t.footprint_hazards(rng.uniform(-80, 80, 1000), rng.uniform(-80, 80, 1000))
+    assert 0.8 < float(hz["safe"].mean()) < 0.99
     assert t.min_height_m <= float(t.heights_m(pts[:, 0], pts[:, 1]).min())
     assert t.max_height_m >= float(t.heights_m(pts[:, 0], pts[:, 1]).max())
 
@@ -303,3 +312,162 @@ def test_moon_frame_interpolation_and_rate() -> None:
         w_M = exact @ np.array(mf.omega_I(t))
         assert np.linalg.norm(w_M) == pytest.approx(OMEGA_MOON_RAD_S, rel=0.01)
         assert w_M[2] / np.linalg.norm(w_M) > 0.999
+
+
+# --- issue 7: Hartmann craters, boulders, nested levels, cache, user DTM --------------------------
+
+
+def test_hartmann_production_function_closed_form_and_continuity() -> None:
+    """log N = −2.616 − 3.82 log D below 1.41 km (N per km² per √2 bin, D km); the three
+    branches meet at 1.41 and 64 km to < 1 %; the capped density is c·D⁻² where the HPF
+    exceeds it (D < 250 m)."""
+    from onboard_sim._terrain_synth import (
+        crater_bin_edges_m,
+        hartmann_bin_counts,
+        hartmann_incremental_per_km2,
+    )
+
+    assert hartmann_incremental_per_km2(1.0) == pytest.approx(10 ** -2.616)
+    assert hartmann_incremental_per_km2(0.1) == pytest.approx(10 ** (-2.616 + 3.82))
+    for d in (1.41, 64.0):
+        lo, hi = hartmann_incremental_per_km2([d * 0.9999, d * 1.0001])
+        assert hi == pytest.approx(lo, rel=0.01)
+    edges = crater_bin_edges_m()
+    assert edges[0] == 3.9 and edges[-1] <= 8000.0 and len(edges) == 23   # 22 √2 bins
+    assert np.allclose(edges[1:] / edges[:-1], math.sqrt(2.0))
+    n = hartmann_bin_counts(edges, 1.0, 1.0, 0.03)
+    d_km = edges[:-1] / 1000.0
+    assert n[0] == pytest.approx(0.03 * d_km[0] ** -2)                  # capped (equilibrium)
+    k = int(np.searchsorted(d_km, 0.4))
+    assert n[k] == pytest.approx(hartmann_incremental_per_km2(d_km[k]))  # HPF itself
+
+
+def test_crater_draws_follow_the_binned_distribution() -> None:
+    """Per-bin counts of a large draw are within 4σ (Poisson) of the expected counts, in the
+    equilibrium range (3.9-40 m, incremental log-slope −2) and in the HPF range (0.3-1.41 km,
+    −3.82); diameters stay inside their range; the fitted incremental slopes match within
+    0.15."""
+    from onboard_sim._terrain_synth import (
+        SynthConfig,
+        crater_bin_edges_m,
+        draw_craters,
+        hartmann_bin_counts,
+    )
+
+    cfg = SynthConfig()
+    edges = crater_bin_edges_m()
+    for half, rng_d, seed, expect in ((1000.0, (3.9, 40.0), 1, 2.0),
+                                      (40000.0, (300.0, 1410.0), 2, 3.82)):
+        cr = draw_craters(np.random.default_rng(seed), cfg, half, rng_d)
+        d = 2.0 * cr[:, 2]
+        assert d.min() >= rng_d[0] - 1e-9 and d.max() < rng_d[1]
+        lam = hartmann_bin_counts(edges, (2 * half / 1000.0) ** 2, cfg.age_factor,
+                                  cfg.equilibrium_coeff)
+        used = (edges[:-1] >= rng_d[0] - 1e-9) & (edges[1:] <= rng_d[1])
+        counts = np.histogram(d, edges)[0]
+        assert np.all(np.abs(counts[used] - lam[used]) <= 4.0 * np.sqrt(lam[used]) + 1.0)
+        slope = -np.polyfit(np.log(edges[:-1][used]), np.log(counts[used]), 1,
+                            w=np.sqrt(counts[used]))[0]
+        assert slope == pytest.approx(expect, abs=0.15), slope
+
+
+def test_boulder_sizes_follow_the_power_law() -> None:
+    """Boulders of a large draw: N(>D) within 4σ of 0.002 ((D / 1.5)^-2.5 − (6 / 1.5)^-2.5)
+    per m² (the power law truncated at 6 m) at 1.5-4 m; the fitted log-log slope within 0.15
+    of the law's; heights half the diameters."""
+    from onboard_sim._terrain_synth import (
+        SynthConfig,
+        boulder_cumulative_per_m2,
+        draw_boulders,
+    )
+
+    cfg = SynthConfig()
+    half = 1000.0
+    b = draw_boulders(np.random.default_rng(3), cfg, half)
+    area = (2 * half) ** 2
+    ds = np.array([1.5, 2.0, 2.5, 3.0, 4.0])
+    exp = area * (boulder_cumulative_per_m2(ds, cfg.boulder_density_per_m2, 1.5, 2.5)
+                  - boulder_cumulative_per_m2(6.0, cfg.boulder_density_per_m2, 1.5, 2.5))
+    got = np.array([(b[:, 2] > d).sum() for d in ds])
+    assert np.all(np.abs(got - exp) <= 4.0 * np.sqrt(exp)), (got, exp)
+    # the cumulative of the power law truncated at 6 m, fitted the same way
+    slope = -np.polyfit(np.log(ds), np.log(got), 1)[0]
+    slope_exp = -np.polyfit(np.log(ds), np.log(exp), 1)[0]
+    assert slope == pytest.approx(slope_exp, abs=0.15)
+    assert np.allclose(b[:, 3], 0.5 * b[:, 2])
+
+
+def test_boulders_are_in_the_heights_and_make_footprints_unsafe() -> None:
+    """A boulder's top is its height above the ground around it (±5 cm), the ray cast straight
+    down meets its top, the truth hazard check flags a footprint on it, and the nearest safe
+    spot is a few metres away."""
+    t = default_terrain(0)
+    b = t.boulders_en
+    e, n, d, h = max(b[(np.abs(b[:, 0]) < 60) & (np.abs(b[:, 1]) < 60)], key=lambda r: r[2])
+    ring = np.mean([t.height_m(e + 1.2 * d * math.cos(a), n + 1.2 * d * math.sin(a))
+                    for a in np.linspace(0, 2 * math.pi, 12, endpoint=False)])
+    assert t.height_m(e, n) - ring == pytest.approx(h, abs=0.05 + 0.1 * d)
+    o = np.array(t.site.M_from_map(e, n, SITE.elevation_m + 30.0))
+    rng_ = t.ray_range_M(o, -o / np.linalg.norm(o), 100.0)
+    assert rng_ == pytest.approx(SITE.elevation_m + 30.0 - t.height_m(e, n), abs=0.02)
+    assert not t.is_safe(e, n)
+    assert t.footprint_hazards(np.array([e]), np.array([n]))["boulder"][0]
+    s = t.nearest_safe_spot(e, n)
+    assert s is not None and t.is_safe(*s)
+    assert 0.5 * d + 1.5 <= math.hypot(s[0] - e, s[1] - n) < 10.0
+
+
+def test_site_levels_are_cached_on_disk(tmp_path, monkeypatch) -> None:
+    """The first build writes one .npz keyed by seed, version and parameters; the second
+    reads it back identical; a changed parameter gets another file."""
+    import dataclasses
+
+    from onboard_sim import _terrain_synth as ts
+
+    monkeypatch.setenv("GROUNDOPS_TERRAIN_CACHE", str(tmp_path))
+    lv = (dataclasses.replace(ts.DEFAULT_LEVELS[0], half_size_m=200.0, taper_m=50.0),
+          dataclasses.replace(ts.DEFAULT_LEVELS[1], half_size_m=40.0, taper_m=5.0))
+    cfg = ts.SynthConfig(levels=lv)
+    a = ts.load_or_build(5, cfg)
+    files = list(tmp_path.glob("*.npz"))
+    assert len(files) == 1 and f"v{ts.SYNTH_VERSION}-s5-" in files[0].name
+    b = ts.load_or_build(5, cfg)
+    assert b.extras["cache"] == str(files[0])
+    for va, vb in zip(a.values, b.values):
+        assert np.array_equal(va, vb)
+    ts.load_or_build(5, dataclasses.replace(cfg, boulder_density_per_m2=0.004))
+    assert len(list(tmp_path.glob("*.npz"))) == 2
+    monkeypatch.setenv("GROUNDOPS_TERRAIN_CACHE", "off")
+    assert ts.cache_dir() is None
+
+
+def test_user_dtm_loads_from_npy_with_a_json_sidecar(tmp_path) -> None:
+    """A DTM written as .npy + sidecar: heights on the grid come back (bilinear, exact on a
+    plane), the site is at the DTM centre at its height, nodata holes are filled, refinement
+    adds the detail levels, and a missing sidecar is a clear error."""
+    import dataclasses
+
+    from onboard_sim._terrain_synth import DEFAULT_LEVELS, SynthConfig, write_dtm
+    from onboard_sim.terrain import load_dtm
+
+    n, sp = 241, 5.0                                   # 1.2 km at 5 m posts
+    ax = (np.arange(n) - (n - 1) / 2) * sp
+    ee, nn = np.meshgrid(ax, -ax)                      # row 0 north, col 0 west
+    h = -2300.0 + 0.02 * ee - 0.01 * nn
+    h[5, 7] = -32768.0
+    path = write_dtm(tmp_path / "site", h, sp, -31.0, 42.0, nodata=-32768.0)
+    t = load_dtm(str(path), refine=False, strip_seed=None)
+    assert t.site.lat_deg == -31.0 and t.site.elevation_m == pytest.approx(-2300.0)
+    for e, n_ in ((0.0, 0.0), (100.0, -50.0), (-250.0, 200.0), (333.3, 123.4)):
+        assert t.height_m(e, n_) == pytest.approx(-2300.0 + 0.02 * e - 0.01 * n_, abs=1e-3)
+    assert math.isfinite(t.height_m(ax[7], -ax[5]))
+    assert t.height_m(2900.0, 0.0) == pytest.approx(t.site.elevation_m)   # beyond: tapered
+    small = SynthConfig(levels=(
+        dataclasses.replace(DEFAULT_LEVELS[0], half_size_m=600.0, taper_m=100.0),
+        dataclasses.replace(DEFAULT_LEVELS[1], half_size_m=50.0, taper_m=5.0)))
+    r = load_dtm(str(path), refine=True, strip_seed=None, seed=1, synth=small)
+    assert [p.name for p in r.patches] == ["site", "site_fine"]
+    assert r.height_m(0.0, 0.0) == pytest.approx(-2300.0)
+    (tmp_path / "site.json").unlink()
+    with pytest.raises(ValueError, match="sidecar"):
+        load_dtm(str(path))
