@@ -284,7 +284,7 @@ def run(name: str, *, seconds: float | None = None, count: int = 200) -> Iterato
         from ._bench_console import bench_console
 
         yield from bench_console(seconds=seconds or 10.0)
-    elif name == "cameras":
+    elif name in ("cameras", "vision"):
         from ._bench_cameras import bench_cameras
 
         yield from bench_cameras()

@@ -699,7 +699,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks (one JSON object per figure)")
     p.add_argument("name", choices=["tm", "tc", "archive", "sim", "descent", "montecarlo",
-                                    "console", "cameras"])
+                                    "console", "cameras", "vision"])
     p.add_argument("--seconds", type=float, default=None,
                    help="duration (tm: default 10 s; sim: default one orbital period)")
     p.add_argument("--count", type=int, default=200, help="samples of latency benchmarks")
