@@ -412,6 +412,17 @@ def _archived(rehearsal, packet: str, name: str, t_ns: int):
     return value
 
 
+def _first_archived_below(rehearsal, packet: str, name: str, limit: int) -> int | None:
+    """Log time (ns) of the first packet in the current file whose parameter is below ``limit``."""
+    from groundops.archive import iter_messages
+
+    for m in iter_messages([rehearsal.ground().archive.path], topics=["/tm/parameters"]):
+        d = m.json()
+        if d["packet"] == packet and d["values"][name] < limit:
+            return m.log_time_ns
+    return None
+
+
 def test_replay_a_recording_scrub_and_play_then_back_to_live(page, rehearsal):
     with rehearsal.client("op") as c:
         live = c.get("/api/parameters/tc_accepted_count").json()["value"]
@@ -423,9 +434,18 @@ def test_replay_a_recording_scrub_and_play_then_back_to_live(page, rehearsal):
     page.click("#replay-open")
     expect(page.locator("#replay-badge")).to_be_visible(timeout=LONG)
     expect(page.locator("#replay-controls")).to_be_visible()
-    # scrub to 3 s into the session: the table shows the archived count, not the live one
-    page.evaluate("""() => { const s = document.querySelector('#replay-slider');
-        s.value = '3000'; s.dispatchEvent(new Event('input')); s.dispatchEvent(new Event('change')); }""")
+    # scrub to just after the first archived SYSTEM packet with a count below the live one (how
+    # long after the file's start that is depends on how fast the sim came up): the table shows
+    # the archived count, not the live one
+    with rehearsal.client("op") as c:
+        start_ns = next(f["start_ns"] for f in c.get("/api/archive/files").json()
+                        if f["name"] == current)
+    first_ns = _first_archived_below(rehearsal, "SYSTEM", "tc_accepted_count", live)
+    assert first_ns is not None, "no archived SYSTEM packet before the commands"
+    offset_ms = (first_ns - start_ns) // 10**6 + 200
+    page.evaluate("""(ms) => { const s = document.querySelector('#replay-slider');
+        s.value = String(ms); s.dispatchEvent(new Event('input')); s.dispatchEvent(new Event('change')); }""",
+                  offset_ms)
     clock = page.locator("#replay-clock")
     wait_for(lambda: clock.get_attribute("data-seeked") == clock.get_attribute("data-ns"), 20,
              "the seek to be applied")
