@@ -62,9 +62,11 @@ CoM and inertia come from the tank model at the estimated propellant
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -115,6 +117,28 @@ from .predescent import (
 
 G_MOON_MPS2 = 1.62
 """Nominal lunar surface gravity used by the terminal sink-rate loop's feed-forward, m/s²."""
+
+
+_AIR_HISTORY = 64
+"""Cycles of airborne-state samples kept for the touchdown report."""
+_AIR_HISTORY_MARGIN = 30
+"""Cycles searched for contact before the touchdown detection run."""
+
+
+class _AirSample(NamedTuple):
+    """One cycle's state for the touchdown report."""
+
+    t_ns: int
+    vv: float
+    """Sink speed (KF), m/s, positive downwards."""
+    vl: float
+    """Lateral speed, m/s."""
+    rate_dps: float
+    """Estimated body-rate magnitude, deg/s."""
+    f: float
+    """Sensed specific force magnitude, m/s²."""
+    free_fall: bool
+    """All thrusters were off (FREE_FALL phase)."""
 
 
 class DescentPhase(str, Enum):
@@ -225,6 +249,10 @@ class DescentConfig:
         td_persist_cycles: ... for this many cycles, with SLRF clearance below
             ``td_clearance_m``.
         td_clearance_m: See above, m.
+        td_rate_jump_dps: A body-rate change between two FSW cycles above this marks contact
+            in the touchdown report (the RCTs change the rate by < 0.6 deg/s per cycle), deg/s.
+        td_accel_jump_mps2: So does a specific-force change above this (the main engine's
+            pulses change it by ≈ 2 m/s²), m/s².
         mass_tau_s: Time constant of the accelerometer mass estimate, s.
         mass_update_s: CoM/inertia update interval, s.
         mass_model: The FSW's mass-properties model.
@@ -281,6 +309,8 @@ class DescentConfig:
     td_accel_mps2: float = 0.8
     td_persist_cycles: int = 3
     td_clearance_m: float = 0.3
+    td_rate_jump_dps: float = 2.0
+    td_accel_jump_mps2: float = 5.0
     mass_tau_s: float = 20.0
     mass_update_s: float = 5.0
     mass_model: MassModel = field(default_factory=MassModel)
@@ -581,6 +611,8 @@ class DescentGnc:
         self._td_run = 0
         self.touchdown: dict | None = None
         self._last_air: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+        self._air_hist: deque[_AirSample] = deque(maxlen=_AIR_HISTORY)
+        """The last cycles' airborne-state samples, for the touchdown report."""
         self._sun_I: Vec3 = (1.0, 0.0, 0.0)
         # mass
         self.mass_kg = math.nan
@@ -1496,14 +1528,45 @@ class DescentGnc:
             self.divert_info = {"divert_m": 0.0, "reason": reason, "spot_m": dist}
             self.events.append(("DIVERT", dict(self.divert_info)))
 
-    def _store_air(self, v_T: Vec3, w_est: Vec3, t_ns: int | None = None) -> None:
+    def _store_air(self, v_T: Vec3, w_est: Vec3, t_ns: int, free_fall: bool = False) -> None:
+        """Record this cycle's state for the touchdown report (sink, lateral speed, rate)."""
+        nav = self.nav
+        assert nav is not None
         vv = self.kf.v if self.kf.initialised else v_T[2]
-        self._last_air = (-vv, math.hypot(v_T[0], v_T[1]), math.degrees(norm(w_est)))
-        self._last_air_t_ns = t_ns
+        self._air_hist.append(_AirSample(t_ns, -vv, math.hypot(v_T[0], v_T[1]),
+                                         math.degrees(norm(w_est)), norm(nav.sensed_accel_I),
+                                         free_fall))
 
-    _last_air_t_ns: int | None = None
-    _air_pending: tuple[tuple[float, float, float], int] | None = None
-    _first_high_t_ns: int | None = None
+    def _airborne_sample(self, window: int) -> tuple[tuple[float, float, float], int | None]:
+        """The touchdown report's (sink, lateral speed, rate) and the contact time.
+
+        The report is the last sample before the first sign of contact among the last
+        ``window`` cycles: specific force in free fall, or a jump of the body rate or of the
+        specific force between cycles (the contact model's settling of the pads on a sloped or
+        rocky spot shows as a rate spike in one cycle, which a pad on a rock can put in the very
+        cycle the RCTs cut off). Without any sign, the sample before the detection run.
+
+        Returns:
+            ((v_vertical_mps positive down, v_lateral_mps, rate_dps), contact t_ns or None).
+        """
+        cfg = self.config
+        hist = list(self._air_hist)[-window:]
+        if not hist:
+            return self._last_air, None
+        for i in range(1, len(hist)):
+            prev, s = hist[i - 1], hist[i]
+            if ((s.free_fall and s.f > 0.5 * cfg.td_accel_mps2)
+                    or abs(s.rate_dps - prev.rate_dps) > cfg.td_rate_jump_dps
+                    or abs(s.f - prev.f) > cfg.td_accel_jump_mps2):
+                clean = prev
+                vv = clean.vv
+                if clean.free_fall:
+                    # sink speed carried by free fall from that sample to the contact (≈ one
+                    # cycle before the first cycle with the surface's push in it)
+                    vv += G_MOON_MPS2 * max(0.0, (s.t_ns - self.period_ns - clean.t_ns) * 1e-9)
+                return (vv, clean.vl, clean.rate_dps), s.t_ns
+        clean = hist[max(0, len(hist) - 1 - self._td_run)]
+        return (clean.vv, clean.vl, clean.rate_dps), None
 
     def _check_touchdown(self, t_ns: int, q_est: Quat, w_est: Vec3, powered: bool = False
                          ) -> bool:
@@ -1517,31 +1580,14 @@ class DescentGnc:
             cond = h < 0.05 and abs(self.kf.v) < 0.15 and self.slrf_valid_count >= 3
         else:
             cond = f > cfg.td_accel_mps2 and h < cfg.td_clearance_m
+            p_T, v_T = self.nav_T(t_ns * 1e-9)
+            self._store_air(v_T, w_est, t_ns, free_fall=True)
         self._td_run = self._td_run + 1 if cond else 0
-        if self._td_run < (cfg.td_persist_cycles if not powered else 10):
-            if not powered:
-                p_T, v_T = self.nav_T(t_ns * 1e-9)
-                if f < 0.5 * cfg.td_accel_mps2:
-                    # A free-fall sample is kept only once the next cycle is still free fall:
-                    # a contact late in a cycle leaves its mean specific force low while its
-                    # gyro rate and velocity already carry the settling of the pads on the
-                    # ground's plane (issue 7: rough pad-scale terrain showed it).
-                    if self._air_pending is not None:
-                        self._last_air, self._last_air_t_ns = self._air_pending
-                    vv = self.kf.v if self.kf.initialised else v_T[2]
-                    self._air_pending = ((-vv, math.hypot(v_T[0], v_T[1]),
-                                          math.degrees(norm(w_est))), t_ns)
-                else:
-                    self._air_pending = None
-                    if self._first_high_t_ns is None:
-                        self._first_high_t_ns = t_ns
+        persist = cfg.td_persist_cycles if not powered else 10
+        if self._td_run < persist:
             return False
-        vv, vl, rate = self._last_air
-        if not powered and self._last_air_t_ns is not None and self._first_high_t_ns is not None:
-            # sink speed carried by free fall from that sample to the contact (≈ one cycle
-            # before the first cycle with the surface's push in it)
-            dt_fall = (self._first_high_t_ns - self.period_ns - self._last_air_t_ns) * 1e-9
-            vv += G_MOON_MPS2 * max(0.0, dt_fall)
+        (vv, vl, rate), _ = self._airborne_sample(persist + _AIR_HISTORY_MARGIN)
+        self._last_air = (vv, vl, rate)
         self.touchdown = {"t_ns": t_ns, "v_vertical_mps": vv, "v_lateral_mps": vl,
                           "rate_dps": rate}
         self.events.append(("TOUCHDOWN", {"v_vertical_mps": vv, "v_lateral_mps": vl,

@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import pytest
 
 from onboard_sim.environment import R_MOON_M
 from onboard_sim.frames import norm, unit
@@ -176,3 +177,44 @@ def flight(od_seed: int | str | None = SCENARIO_OD, llrf_fail_at_s: float | None
     rec = fly(sc, info["pdi_obt_ns"], default_site(), hooks=hooks)
     rec.events = list(info["events"]) + rec.events
     return info, rec, summary(rec)
+
+
+def _report(samples, td_run):
+    """The touchdown report the descent FSW builds from these cycle samples."""
+    from collections import deque
+
+    from onboard_sim.fsw.descent import _AIR_HISTORY, DescentConfig, DescentGnc, _AirSample
+
+    g = DescentGnc.__new__(DescentGnc)      # only the report's state, no vehicle
+    g.config, g.period_ns, g._td_run = DescentConfig(), 100_000_000, td_run
+    g._air_hist = deque((_AirSample(*s) for s in samples), maxlen=_AIR_HISTORY)
+    g._last_air = (math.nan,) * 3
+    return g._airborne_sample(DescentConfig().td_persist_cycles + 30)
+
+
+def test_touchdown_report_skips_the_settling_spike_of_a_pad_on_a_rock():
+    """A pad on a rock touches in the very cycle the RCTs cut off: that cycle's gyro carries
+    the settling of the pads on the rock's plane (tens of deg/s in one cycle) and is no
+    airborne rate; the report is the cycle before (sink 0.30 m/s, 0.05 m/s lateral, 0.1 deg/s)."""
+    t = 10**12
+    powered = [(t + k * 10**8, 0.30, 0.05, 0.10, 1.62, False) for k in range(10)]
+    spike = (t + 10 * 10**8, 0.35, 0.06, 94.6, 1.62 + 3.0, False)    # contact in this cycle
+    held = [(t + (11 + k) * 10**8, 0.0, 0.0, 1e-4, 1.62, True) for k in range(3)]
+    (vv, vl, rate), t_contact = _report(powered + [spike] + held, td_run=3)
+    assert (vv, vl, rate) == (0.30, 0.05, 0.10)
+    assert t_contact == spike[0]
+
+
+def test_touchdown_report_carries_the_free_fall_to_the_contact():
+    """RCT cut-off at 0.3 m/s sink, three free-fall cycles at ≈ 0 specific force, contact in the
+    fourth: the report is the last free-fall sample's sink plus g·(contact − one cycle − its
+    time) = 0 here, its rate and lateral speed."""
+    t = 10**12
+    powered = [(t + k * 10**8, 0.30, 0.05, 0.10, 1.62, False) for k in range(5)]
+    fall = [(t + (5 + k) * 10**8, 0.30 + 0.162 * (k + 1), 0.05, 0.10, 0.01, True)
+            for k in range(3)]
+    contact = (t + 8 * 10**8, 0.0, 0.0, 3.0, 9.0, True)
+    held = [(t + (9 + k) * 10**8, 0.0, 0.0, 1e-4, 1.62, True) for k in range(3)]
+    (vv, vl, rate), t_contact = _report(powered + fall + [contact] + held, td_run=3)
+    assert vv == pytest.approx(0.30 + 0.162 * 3) and (vl, rate) == (0.05, 0.10)
+    assert t_contact == contact[0]
