@@ -30,6 +30,15 @@ from .proc.errors import ProcedureError, ProcedureLoadError
 PUSH_MIN_S = 0.1
 
 
+def _load_by_name(name: str, directory: Path | None) -> Any:
+    """A procedure of the library by name, never by path: ``load`` takes ``x.py`` as a file
+    relative to the server's working directory and imports it (runs its code)."""
+    if not name or not all(c.isascii() and (c.isalnum() or c in "_-") for c in name):
+        raise ProcedureLoadError(f"{name!r} is not a procedure name (letters, digits, '_', '-'); "
+                                 "GET /api/procedures lists them")
+    return load(name, directory)
+
+
 class RunRequest(BaseModel):
     """``POST /api/procedures/{name}/run`` body."""
 
@@ -74,7 +83,7 @@ class ProcedureManager:
             ProcedureError: Bad parameters.
             AuthorityDenied: Another procedure runs, or someone else holds authority.
         """
-        proc = load(name, self.directory)
+        proc = _load_by_name(name, self.directory)
         with self._lock:
             busy = [r for r in self.runs.values() if not r.done]
             if busy:
@@ -128,7 +137,7 @@ def procedures_router(auth: Authenticator, ground_of: Callable[[Request], Any],
     def get_procedure(name: str, request: Request, _u: User = reader) -> dict[str, Any]:
         """One procedure with its source."""
         try:
-            p = load(name, manager_of(request).directory)
+            p = _load_by_name(name, manager_of(request).directory)
         except ProcedureLoadError as exc:
             raise HTTPException(404, str(exc)) from exc
         return {**p.summary(), "source": p.source}

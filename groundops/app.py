@@ -2,8 +2,10 @@
 
 The lifespan owns the ground segment (zenoh session, ingest thread, archive writer). Live data
 reaches browsers through ``WS /api/stream``: the ingest thread hands each message to the event loop
-with ``call_soon_threadsafe``; every client has a bounded queue, and a client that cannot keep up
-loses its oldest telemetry (never events, alarms or commands) without slowing ingest. The API
+with ``call_soon_threadsafe`` (in batches); every client has a bounded queue, and a client that
+cannot keep up loses its oldest telemetry (never events, alarms or commands) without slowing
+ingest; one so far behind that only events, alarms and commands are queued is closed with code
+1013 and a reason, and reconnects to a fresh snapshot. The API
 contract is in ``docs/api.md``; OpenAPI is at ``/docs``.
 """
 
@@ -11,8 +13,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
+import threading
 import time
+from collections import deque
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +31,8 @@ from starlette.concurrency import run_in_threadpool
 
 from ._console_api import console_router
 from ._procedures_api import ProcedureManager, procedures_router
-from .auth import Authenticator, User, login_router, role_allows
+from ._interlocks import InterlockError
+from .auth import Authenticator, User, login_router, role_allows, roles_allowed
 from .authority import AuthorityDenied
 from .dictionary import Dictionary
 from .errors import ArgumentError, CommandStateError, LinkError
@@ -36,6 +42,8 @@ log = logging.getLogger("groundops.app")
 
 CLIENT_QUEUE = 2000
 HEARTBEAT_S = 1.0
+# Live messages are trees the ground builds: no circular check (a third of the encoding time).
+_STREAM_JSON = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False, check_circular=False)
 
 
 def web_dir() -> Path:
@@ -65,37 +73,88 @@ class ServerConfig:
 
 
 class _Client:
-    """One WebSocket client's bounded queue; TM is dropped oldest-first when it is full."""
+    """One WebSocket client's bounded queue of serialised messages (at most CLIENT_QUEUE).
+
+    When it is full, the oldest TM packet that has a newer one of the same packet queued is
+    dropped (so the latest of every packet is kept), counted in ``dropped``, which heartbeats
+    report. Events, alarms, commands and link changes are never dropped: a client so far behind
+    that the queue holds nothing else is closed (1013, try again later), and the console
+    reconnects to a fresh snapshot.
+    """
 
     def __init__(self) -> None:
-        self.queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=CLIENT_QUEUE)
+        self.queue: deque[tuple[str | None, str]] = deque()   # (TM packet name or None, JSON)
+        self._tm_queued: dict[str, int] = {}                   # queued TM messages per packet
+        self.ready = asyncio.Event()
         self.dropped = 0
+        self.overflow = False
 
-    def offer(self, msg: dict[str, Any]) -> None:
-        if self.queue.full():
-            # Drop the oldest message to make room; count it so the client can be told.
-            with contextlib.suppress(asyncio.QueueEmpty):
-                self.queue.get_nowait()
-                self.dropped += 1
-        self.queue.put_nowait(msg)
+    def offer(self, packet: str | None, text: str) -> None:
+        q, counts = self.queue, self._tm_queued
+        if len(q) >= CLIENT_QUEUE:
+            victim = next((i for i, (p, _t) in enumerate(q) if p is not None and counts[p] > 1),
+                          None)
+            if victim is None:   # every queued packet is the latest of its kind: oldest TM
+                victim = next((i for i, (p, _t) in enumerate(q) if p is not None), None)
+            if victim is None:
+                self.overflow = True
+                self.ready.set()
+                return
+            counts[q[victim][0]] -= 1
+            del q[victim]
+            self.dropped += 1
+        q.append((packet, text))
+        if packet is not None:
+            counts[packet] = counts.get(packet, 0) + 1
+        self.ready.set()
+
+    def pop(self) -> str:
+        """The oldest queued message (JSON text)."""
+        packet, text = self.queue.popleft()
+        if packet is not None:
+            self._tm_queued[packet] -= 1
+        return text
 
 
 class Hub:
-    """Fan-out of live messages from the ingest thread to WebSocket clients."""
+    """Fan-out of live messages from the ingest thread to WebSocket clients.
+
+    Messages are handed over in batches: one ``call_soon_threadsafe`` (a syscall that also gives
+    up the GIL) per batch, not per message, and each message is serialised once for all clients.
+    """
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
         self.loop = loop
         self.clients: set[_Client] = set()
+        self._pending: list[dict[str, Any]] = []
+        self._lock = threading.Lock()
 
     def publish_threadsafe(self, msg: dict[str, Any]) -> None:
         """Called on the ingest thread: hand over to the loop and return at once."""
         if msg.get("type") == "truth":
             return  # truth is for the 3D view and the archive, not the console
-        self.loop.call_soon_threadsafe(self._fanout, msg)
+        with self._lock:
+            self._pending.append(msg)
+            if len(self._pending) > 1:
+                return   # a flush is already scheduled and will take this one too
+        self.loop.call_soon_threadsafe(self._fanout)
 
-    def _fanout(self, msg: dict[str, Any]) -> None:
-        for c in self.clients:
-            c.offer(msg)
+    def _fanout(self) -> None:
+        with self._lock:
+            batch, self._pending = self._pending, []
+        if not self.clients:
+            return
+        for msg in batch:
+            try:
+                text = _STREAM_JSON.encode(msg)
+            except (TypeError, ValueError, RecursionError):
+                log.exception("live message of type %r is not JSON; not streamed",
+                              msg.get("type"))
+                continue
+            packet = str(msg.get("packet")) if msg.get("type") == "tm" else None
+            for c in self.clients:
+                if not c.overflow:
+                    c.offer(packet, text)
 
 
 class CommandRequest(BaseModel):
@@ -103,6 +162,17 @@ class CommandRequest(BaseModel):
 
     name: str = Field(description="Command name from GET /api/commands")
     args: dict[str, Any] = Field(default_factory=dict, description="Argument values by name")
+    override_interlocks: bool | list[str] | None = Field(
+        default=None, description="Flight directors: transmit although these transmission "
+        "interlocks (names, or true for all) are violated; recorded and audited")
+
+
+class ReleaseRequest(BaseModel):
+    """``POST /api/commands/{id}/release`` body (optional)."""
+
+    override_interlocks: bool | list[str] | None = Field(
+        default=None, description="Transmit although these interlocks (names, or true for all) "
+        "are violated; recorded and audited")
 
 
 class PlanRequest(BaseModel):
@@ -193,6 +263,22 @@ def create_app(config: ServerConfig) -> FastAPI:
         return JSONResponse(status_code=422, content={"detail": {
             "message": exc.message, "argument": exc.argument, "rule": exc.rule}})
 
+    @app.exception_handler(InterlockError)
+    async def _interlock_error(_request: Request, exc: InterlockError) -> JSONResponse:
+        # Any route that ends up transmitting: a violated interlock is a conflict, not bad input.
+        return JSONResponse(status_code=409, content={"detail": exc.as_dict()})
+
+    from fastapi.exceptions import RequestValidationError
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own handler echoes the input, and fails (500) when that is not UTF-8 or
+        # holds NaN/inf (strict JSON): send where and what only.
+        return JSONResponse(status_code=422, content={"detail": [
+            {"loc": [x if isinstance(x, (int, str)) else str(x) for x in e.get("loc", ())],
+             "msg": str(e.get("msg", "invalid value")), "type": str(e.get("type", ""))}
+            for e in exc.errors()]})
+
     @app.get("/api/health", tags=["session"])
     def health(request: Request) -> dict[str, Any]:
         """Server and link status (no login needed)."""
@@ -219,7 +305,34 @@ def create_app(config: ServerConfig) -> FastAPI:
     @app.get("/api/commands", tags=["commands"])
     def list_commands(_u: User = reader) -> list[dict[str, Any]]:
         """The command catalogue from the dictionary."""
-        return [c.describe() for c in config.dictionary.commands.values()]
+        return [{**c.describe(), "interlocks": [i.describe() for i in config.dictionary.interlocks
+                                                 if c.name in i.commands]}
+                for c in config.dictionary.commands.values()]
+
+    def _override(value: bool | list[str] | None, user: User,
+                  audit: dict[str, Any]) -> bool | list[str] | None:
+        # The override privilege is checked here; the commander records and applies it.
+        if not value:
+            return None
+        audit["override_interlocks"] = value
+        if not role_allows(user.role, "override_interlock"):
+            who = ", ".join(r.value for r in roles_allowed("override_interlock"))
+            raise HTTPException(403, f"overriding transmission interlocks needs role {who}; "
+                                     f"{user.name} is {user.role.value}: ask a flight director, "
+                                     "or send the command once its interlocks hold")
+        return value
+
+    def _overridden(g: GroundSegment, rec: Any, user: User, audit: dict[str, Any]) -> None:
+        names = [i["name"] for i in rec.interlocks if i["status"] == "overridden"]
+        if not names:
+            return
+        audit["interlocks_overridden"] = names
+        what = "; ".join(v["message"] for i in rec.interlocks if i["status"] == "overridden"
+                         for v in i["violations"])
+        log.warning("interlock(s) %s of %s #%d overridden by %s", names, rec.name, rec.id,
+                    user.name)
+        g._ground_event("INTERLOCK_OVERRIDE", "medium", f"{user.name} overrode interlock(s) "
+                        f"{', '.join(names)} of {rec.name} #{rec.id}: {what}")
 
     @app.post("/api/commands", status_code=201, tags=["commands"])
     def send_command(body: CommandRequest, request: Request,
@@ -228,16 +341,25 @@ def create_app(config: ServerConfig) -> FastAPI:
         While someone else holds command authority (a running procedure, or a user), 409
         unless the holder consented or the sender is a flight director."""
         g = ground_of(request)
-        request.scope.setdefault("state", {})["audit"] = {"command": body.name,
-                                                          "args": body.args}
+        audit = request.scope.setdefault("state", {})["audit"] = {"command": body.name,
+                                                                  "args": body.args}
+        override = _override(body.override_interlocks, user, audit)
         try:
             g.authority.check_command(user.name, role_allows(user.role, "authority"))
         except AuthorityDenied as exc:
             raise HTTPException(409, str(exc)) from exc
         try:
-            rec = g.send_command(body.name, body.args, user=user.name)
+            if override is None:
+                rec = g.send_command(body.name, body.args, user=user.name)
+            else:
+                rec = g.commander.submit(body.name, body.args, user=user.name, mode=g.store.mode,
+                                         override_interlocks=override)
         except LinkError as exc:
             raise HTTPException(503, str(exc)) from exc
+        except InterlockError as exc:
+            audit["interlocks_violated"] = exc.interlocks
+            raise HTTPException(409, exc.as_dict()) from exc
+        _overridden(g, rec, user, audit)
         log.info("command %s %s by %s -> #%d", body.name, body.args, user.name, rec.id)
         return rec.as_dict()
 
@@ -256,16 +378,46 @@ def create_app(config: ServerConfig) -> FastAPI:
             raise HTTPException(404, f"no command {command_id}; see GET /api/commands/history")
 
     @app.post("/api/commands/{command_id}/release", tags=["commands"])
-    def release_command(command_id: int, request: Request,
+    def release_command(command_id: int, request: Request, body: ReleaseRequest | None = None,
                         user: User = releaser) -> dict[str, Any]:
-        """Release a held critical command (a flight director other than the sender)."""
+        """Release a held critical command (a flight director other than the sender). Its
+        transmission interlocks are checked now: 409 (the command stays held) when one is
+        violated, unless ``override_interlocks`` covers it."""
+        g = ground_of(request)
+        audit = request.scope.setdefault("state", {})["audit"] = {"release": command_id}
+        override = _override(body.override_interlocks if body else None, user, audit)
         try:
-            rec = ground_of(request).commander.release(command_id, user=user.name)
+            rec = g.commander.release(command_id, user=user.name, override_interlocks=override)
         except KeyError:
             raise HTTPException(404, f"no command {command_id}")
         except CommandStateError as exc:
             raise HTTPException(409, str(exc)) from exc
+        except InterlockError as exc:
+            audit["interlocks_violated"] = exc.interlocks
+            raise HTTPException(409, exc.as_dict()) from exc
+        _overridden(g, rec, user, audit)
         log.info("command #%d released by %s", command_id, user.name)
+        return rec.as_dict()
+
+    @app.post("/api/commands/{command_id}/retry", tags=["commands"])
+    def retry_command(command_id: int, request: Request,
+                      user: User = operator) -> dict[str, Any]:
+        """Send a timed-out command again as the same packet (the vehicle rejects it as a
+        duplicate if it had executed the first attempt). The ground never retries by itself."""
+        g = ground_of(request)
+        try:
+            g.authority.check_command(user.name, role_allows(user.role, "authority"))
+        except AuthorityDenied as exc:
+            raise HTTPException(409, str(exc)) from exc
+        try:
+            rec = g.retry_command(command_id, user=user.name)
+        except KeyError:
+            raise HTTPException(404, f"no command {command_id}; see GET /api/commands/history")
+        except CommandStateError as exc:
+            raise HTTPException(409, str(exc)) from exc
+        except LinkError as exc:
+            raise HTTPException(503, str(exc)) from exc
+        log.info("command #%d retried by %s", command_id, user.name)
         return rec.as_dict()
 
     # -- telemetry ----------------------------------------------------------------------------
@@ -407,14 +559,22 @@ def create_app(config: ServerConfig) -> FastAPI:
                             "events": g.store.event_list(200), "alarms": g.store.alarm_list(),
                             "commands": g.commander.history(50), "link": g.link()})
         hub.clients.add(client)
+        last_beat = time.monotonic()
         try:
-            while True:
-                try:
-                    msg = await asyncio.wait_for(client.queue.get(), HEARTBEAT_S)
-                except TimeoutError:
-                    msg = {"type": "heartbeat", "ground_ns": time.time_ns(),
-                           "dropped": client.dropped, "link": g.link()}
-                await ws.send_json(msg)
+            while not client.overflow:
+                if not client.queue:
+                    client.ready.clear()
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(client.ready.wait(), HEARTBEAT_S)
+                # Heartbeats also while busy, so a decimated client learns of it ('dropped').
+                if not client.queue or time.monotonic() - last_beat >= HEARTBEAT_S:
+                    last_beat = time.monotonic()
+                    await ws.send_json({"type": "heartbeat", "ground_ns": time.time_ns(),
+                                        "dropped": client.dropped, "link": g.link()})
+                    continue
+                await ws.send_text(client.pop())
+            await ws.close(code=1013, reason=f"too slow: {CLIENT_QUEUE} events, alarms or "
+                           "commands are waiting; reconnect for a fresh snapshot")
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:

@@ -512,14 +512,18 @@ def _json_default(obj: Any) -> Any:
                     "a number, string, list or dict before archiving")
 
 
+# One encoder for every message (archived objects are trees: no circular check, which is a
+# third of the encoding time of a housekeeping packet's parameters).
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_json_default,
+                         check_circular=False)
+
+
 def _dumps_json(obj: Any) -> bytes:
     try:
-        return json.dumps(obj, separators=(",", ":"), allow_nan=False,
-                          default=_json_default).encode()
+        return _JSON.encode(obj).encode()
     except ValueError:
         # Strict JSON has no NaN/Infinity (Foxglove would reject the message): store null instead.
-        return json.dumps(_finite(obj), separators=(",", ":"), allow_nan=False,
-                          default=_json_default).encode()
+        return _JSON.encode(_finite(obj)).encode()
 
 
 def _finite(obj: Any) -> Any:

@@ -5,16 +5,17 @@ Roles and what they allow
 
 A role is a set of rights (``role_allows(role, action)``). Actions:
 
-=============  ======  ========  ===============  =========
-action         viewer  operator  flight_director  conductor
-=============  ======  ========  ===============  =========
-``read``       yes     yes       yes              yes
-``command``    no      yes       yes              no
-``release``    no      no        yes              no
-``authority``  no      no        yes              no
-``simctl``     no      no        no               yes
-``admin``      no      no        yes              no
-=============  ======  ========  ===============  =========
+=======================  ======  ========  ===============  =========
+action                   viewer  operator  flight_director  conductor
+=======================  ======  ========  ===============  =========
+``read``                 yes     yes       yes              yes
+``command``              no      yes       yes              no
+``release``              no      no        yes              no
+``authority``            no      no        yes              no
+``override_interlock``   no      no        yes              no
+``simctl``               no      no        no               yes
+``admin``                no      no        yes              no
+=======================  ======  ========  ===============  =========
 
 What each action covers:
 
@@ -23,6 +24,8 @@ What each action covers:
   prompts; acknowledge alarms.
 * ``release``: release a held ``critical`` command sent by *someone else* (:func:`can_release`).
 * ``authority``: take or hand over command authority.
+* ``override_interlock``: send (or release) a command although a transmission interlock of the
+  dictionary is violated (``override_interlocks`` in the request); recorded and audited.
 * ``simctl``: drive the simulation as test conductor: scenario reset, speed, pause/step, faults.
 * ``admin``: server-wide administration over the API (sessions, users).
 
@@ -156,6 +159,7 @@ ACTIONS: dict[str, str] = {
     "command": "send commands",
     "release": "release critical commands",
     "authority": "take command authority",
+    "override_interlock": "override transmission interlocks",
     "simctl": "drive the simulation",
     "admin": "administer the server",
 }
@@ -163,7 +167,8 @@ ACTIONS: dict[str, str] = {
 _RIGHTS: dict[Role, frozenset[str]] = {
     Role.VIEWER: frozenset({"read"}),
     Role.OPERATOR: frozenset({"read", "command"}),
-    Role.FLIGHT_DIRECTOR: frozenset({"read", "command", "release", "authority", "admin"}),
+    Role.FLIGHT_DIRECTOR: frozenset({"read", "command", "release", "authority",
+                                     "override_interlock", "admin"}),
     Role.CONDUCTOR: frozenset({"read", "simctl"}),
 }
 
@@ -180,7 +185,7 @@ def role_allows(role: Role, action: str) -> bool:
     Args:
         role: The user's role (a :class:`Role` or its string value).
         action: One of :data:`ACTIONS`: ``read``, ``command``, ``release``, ``authority``,
-            ``simctl``, ``admin``.
+            ``override_interlock``, ``simctl``, ``admin``.
 
     Returns:
         True if the table in the module docstring says yes.

@@ -292,6 +292,14 @@ def run(name: str, *, seconds: float | None = None, count: int = 200) -> Iterato
         from .montecarlo._cli import bench_montecarlo
 
         yield from bench_montecarlo(count if count != 200 else None)
+    elif name == "fuzz":
+        from ._bench_fuzz import bench_fuzz
+
+        yield from bench_fuzz(None if count == 200 else count)
+    elif name == "soak":
+        from ._bench_soak import bench_soak
+
+        yield from bench_soak(seconds or 600.0)
     elif name == "sim":
         yield from bench_sim(seconds)
     elif name == "archive":

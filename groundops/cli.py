@@ -16,7 +16,81 @@ from pathlib import Path
 from .errors import GroundopsError
 
 DEFAULT_ZENOH = "tcp/127.0.0.1:7447"
+LOOPBACK = "127.0.0.1"
 log = logging.getLogger("groundops")
+
+
+class BindRefused(GroundopsError):
+    """A listening address or TLS setting breaks the secure defaults (exit status 2)."""
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an IP address or ``localhost``) stays on this machine.
+
+    Any other host name counts as reachable from elsewhere (it may resolve to anything).
+    """
+    import ipaddress
+
+    h = host.strip().strip("[]")
+    if h.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(h).is_loopback
+    except ValueError:
+        return False
+
+
+def check_bind(address: str, *, allow_remote: bool, tls_cert: Path | None,
+               tls_key: Path | None) -> None:
+    """Validate the HTTP listening address and TLS files against the secure defaults.
+
+    Loopback (127.0.0.0/8, ::1, localhost) is always allowed, with or without TLS. Any other
+    address (0.0.0.0 and :: included) needs ``--allow-remote`` *and* a certificate and key, so
+    the console, tokens and commands never cross a network in clear text.
+
+    Raises:
+        BindRefused: what is missing, naming the flags to add.
+    """
+    if (tls_cert is None) != (tls_key is None):
+        have, need = ("--tls-cert", "--tls-key") if tls_key is None else ("--tls-key",
+                                                                           "--tls-cert")
+        raise BindRefused(f"{have} was given without {need}: HTTPS needs both the certificate "
+                          "and its private key (PEM files)")
+    if tls_cert is not None and tls_key is not None:
+        import ssl
+
+        for flag, f in (("--tls-cert", tls_cert), ("--tls-key", tls_key)):
+            if not f.is_file():
+                raise BindRefused(f"{flag} {f}: no such file; give the path of a PEM file")
+        try:
+            ssl.create_default_context(ssl.Purpose.CLIENT_AUTH).load_cert_chain(tls_cert,
+                                                                                tls_key)
+        except (ssl.SSLError, OSError) as exc:
+            raise BindRefused(f"--tls-cert {tls_cert} / --tls-key {tls_key} are not a usable "
+                              f"PEM certificate and matching private key ({exc}); check that "
+                              "the key belongs to the certificate") from None
+    if is_loopback(address):
+        return
+    if not allow_remote:
+        raise BindRefused(
+            f"--bind {address} would make the ground server reachable from other machines; "
+            "add --allow-remote and --tls-cert FILE --tls-key FILE (HTTPS) to do that, or keep "
+            f"the default --bind {LOOPBACK} and reach it through an SSH tunnel")
+    if tls_cert is None:
+        raise BindRefused(
+            f"--bind {address} with --allow-remote needs TLS: add --tls-cert FILE --tls-key "
+            "FILE (PEM certificate and private key) so logins, tokens and commands are "
+            "encrypted")
+
+
+def _check_bind_args(args: argparse.Namespace) -> None:
+    check_bind(args.bind, allow_remote=args.allow_remote, tls_cert=args.tls_cert,
+               tls_key=args.tls_key)
+
+
+def _http_url(args: argparse.Namespace) -> str:
+    host = args.bind if ":" not in args.bind else f"[{args.bind}]"
+    return f"{'https' if args.tls_cert else 'http'}://{host}:{args.http_port}/"
 
 
 def _speed(text: str) -> float:
@@ -49,6 +123,15 @@ def _common(p: argparse.ArgumentParser, *, sim: bool = True, server: bool = True
                        help="archive directory (default: the user's data directory)")
         p.add_argument("--users", type=Path, default=None, metavar="FILE",
                        help="users file (default: the user's config directory)")
+        p.add_argument("--bind", default=LOOPBACK, metavar="ADDRESS",
+                       help="address the HTTP server listens on (default %(default)s: this "
+                            "machine only); any other needs --allow-remote and TLS")
+        p.add_argument("--allow-remote", action="store_true",
+                       help="allow --bind on an address other machines can reach")
+        p.add_argument("--tls-cert", type=Path, default=None, metavar="FILE",
+                       help="serve HTTPS with this PEM certificate (chain); needs --tls-key")
+        p.add_argument("--tls-key", type=Path, default=None, metavar="FILE",
+                       help="PEM private key of --tls-cert")
 
 
 def _users_store(path: Path | None):
@@ -107,26 +190,36 @@ def _server_config(args: argparse.Namespace, *, view=None):
         viser_url=view.url if view else None, viser_port=view.port if view else None, view=view)
 
 
-def _serve(config, port: int) -> None:
+def _serve(config, port: int, *, host: str = LOOPBACK, tls_cert: Path | None = None,
+           tls_key: Path | None = None) -> None:
+    """Serve the app with uvicorn; HTTPS when a certificate and key are given. The caller has
+    validated ``host`` and the TLS files with :func:`check_bind`."""
     import uvicorn
 
     from .app import create_app
 
-    server = uvicorn.Server(uvicorn.Config(create_app(config), host="127.0.0.1", port=port,
-                                           log_level="warning", ws_ping_interval=20))
+    server = uvicorn.Server(uvicorn.Config(
+        create_app(config), host=host, port=port, log_level="warning", ws_ping_interval=20,
+        ssl_certfile=str(tls_cert) if tls_cert else None,
+        ssl_keyfile=str(tls_key) if tls_key else None))
     server.run()
+
+
+def _serve_args(config, args: argparse.Namespace) -> None:
+    _serve(config, args.http_port, host=args.bind, tls_cert=args.tls_cert, tls_key=args.tls_key)
 
 
 def cmd_server(args: argparse.Namespace) -> int:
     """Run the ground server alone (the sim runs elsewhere)."""
     from .view3d import LanderView
 
+    _check_bind_args(args)          # before anything listens
     _sigterm_as_interrupt()
     view = LanderView(port=args.viser_port, vehicle=args.vehicle).start()
     try:
         config = _server_config(args, view=view)
-        print(f"ground server: http://127.0.0.1:{args.http_port}/  3D: {view.url}", flush=True)
-        _serve(config, args.http_port)
+        print(f"ground server: {_http_url(args)}  3D: {view.url}", flush=True)
+        _serve_args(config, args)
     finally:
         view.stop()
     return 0
@@ -146,6 +239,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .auth import ensure_default_users, initial_passwords_path
     from .view3d import LanderView
 
+    _check_bind_args(args)          # before the sim starts or anything listens
     _sigterm_as_interrupt()
     store = _users_store(args.users)
     created = ensure_default_users(store)
@@ -163,7 +257,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         view = LanderView(port=args.viser_port, vehicle=args.vehicle).start()
         config = _server_config(args, view=view)
         print("\n groundops rehearsal")
-        print(f"   console : http://127.0.0.1:{args.http_port}/")
+        print(f"   console : {_http_url(args)}")
         print(f"   3D view : {view.url}")
         print(f"   archive : {config.archive_dir}")
         print(f"   users   : {store.path}")
@@ -177,7 +271,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                   f"{initial_passwords_path(store.path)}; add one with "
                   "`groundops users add NAME --role operator`)")
         print("   Ctrl-C stops everything.\n", flush=True)
-        _serve(config, args.http_port)
+        _serve_args(config, args)
     finally:
         if sim.poll() is None:
             sim.terminate()
@@ -191,13 +285,133 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _endpoint_host(endpoint: str) -> tuple[str, str]:
+    """``(protocol, host)`` of a zenoh endpoint such as ``tls/127.0.0.1:7447#iface=lo``."""
+    import re
+
+    proto, _, rest = endpoint.partition("/")
+    addr = re.split(r"[?#]", rest, maxsplit=1)[0]
+    if addr.startswith("["):                       # [v6]:port
+        host = addr[1:addr.index("]")] if "]" in addr else addr[1:]
+    elif addr.count(":") == 1:                     # host:port
+        host = addr.split(":", 1)[0]
+    else:                                          # bare address (or path)
+        host = addr
+    return proto, host
+
+
+def check_zenoh_endpoints(listen: list[str], connect: list[str], *, allow_remote: bool,
+                          tls_certificate: bool) -> None:
+    """Secure defaults for a router's endpoints.
+
+    Loopback endpoints are always allowed. One another machine can reach (or that reaches
+    another machine) needs ``--allow-remote`` and an encrypted protocol (``tls/`` or
+    ``quic/``), so telecommands never cross a network in clear text. A ``tls/``/``quic/``
+    listen endpoint needs ``transport/link/tls`` certificates in ``--zenoh-config``.
+
+    Raises:
+        BindRefused: naming the endpoint and what to add.
+    """
+    for kind, endpoints in (("listen", listen), ("connect", connect)):
+        for ep in endpoints:
+            proto, host = _endpoint_host(ep)
+            if kind == "listen" and proto in ("tls", "quic") and not tls_certificate:
+                raise BindRefused(
+                    f"zenoh {kind} endpoint {ep} needs a certificate: set "
+                    "transport.link.tls.listen_certificate and listen_private_key (PEM files) "
+                    "in the --zenoh-config file")
+            if proto.startswith("unixsock") or is_loopback(host):
+                continue
+            if not allow_remote:
+                raise BindRefused(
+                    f"zenoh {kind} endpoint {ep} reaches beyond this machine; add "
+                    "--allow-remote (with a tls/ endpoint and certificates in --zenoh-config), "
+                    f"or use tcp/{LOOPBACK}:PORT")
+            if proto not in ("tls", "quic"):
+                raise BindRefused(
+                    f"zenoh {kind} endpoint {ep} would carry telecommands in clear text between "
+                    f"machines; use tls/{ep.partition('/')[2]} with transport.link.tls "
+                    "certificates in --zenoh-config (docs/security.md)")
+
+
+def router_config(*, zenoh_config: Path | None, listen: list[str] | None,
+                  connect: list[str] | None, default_endpoint: str = DEFAULT_ZENOH,
+                  allow_remote: bool = False):
+    """The router's zenoh config: the user's JSON5 file (access control, TLS, authentication)
+    merged with groundops' loopback-safe defaults.
+
+    Precedence: ``--listen``/``--connect`` flags, then the file's endpoints, then
+    ``default_endpoint``. Mode is always ``router`` and multicast scouting always off (groundops
+    never multicasts); the link lease and the connect retry of :func:`groundops.bus.make_config`
+    apply unless the file sets them.
+
+    Returns:
+        ``(zenoh.Config, listen endpoints, connect endpoints)``.
+
+    Raises:
+        BindRefused: the file cannot be read or parsed, or an endpoint breaks the secure
+            defaults (:func:`check_zenoh_endpoints`).
+    """
+    import zenoh
+
+    from .bus import make_config
+
+    if zenoh_config is None:
+        listen, connect = listen or [default_endpoint], connect or []
+        conf = make_config(listen=listen, connect=connect, mode="router")
+    else:
+        try:
+            conf = zenoh.Config.from_file(str(zenoh_config))
+        except Exception as exc:  # noqa: BLE001 - zenoh raises ZError
+            raise BindRefused(f"--zenoh-config {zenoh_config}: {str(exc).split(' at /')[0]}; fix "
+                              "the file (zenoh 1.x JSON5 configuration)") from None
+        plain = zenoh.Config()
+
+        def endpoints(key: str) -> list[str]:
+            if conf.get_json(key) == plain.get_json(key):
+                return []          # zenoh's default (all interfaces): not the user's choice
+            value = json.loads(conf.get_json(key))
+            return list(value.get("router", []) if isinstance(value, dict) else value)
+
+        listen = listen or endpoints("listen/endpoints") or [default_endpoint]
+        connect = connect or endpoints("connect/endpoints")
+        ours = make_config(listen=listen, connect=connect, mode="router")
+        for key in ("transport/link/tx/lease", "scouting/gossip/enabled", "connect/timeout_ms",
+                    "connect/exit_on_failure"):
+            if conf.get_json(key) == plain.get_json(key):
+                conf.insert_json5(key, ours.get_json(key))
+        if conf.get_json("scouting/multicast/enabled") == "true":
+            print("groundops router: multicast scouting in the config file turned off "
+                  "(groundops never multicasts; list endpoints instead)", file=sys.stderr)
+        conf.insert_json5("mode", json.dumps("router"))
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    check_zenoh_endpoints(listen, connect, allow_remote=allow_remote,
+                          tls_certificate=conf.get_json("transport/link/tls/listen_certificate")
+                          != "null")
+    return conf, listen, connect
+
+
 def cmd_router(args: argparse.Namespace) -> int:
     """A zenoh router for rehearsals across several hosts."""
-    from .bus import open_session
+    import zenoh
 
-    listen = args.listen or [args.zenoh]
-    session = open_session(listen=listen, connect=args.connect or [], mode="router")
-    print(f"zenoh router listening on {', '.join(listen)}; Ctrl-C stops it", flush=True)
+    conf, listen, connect = router_config(zenoh_config=args.zenoh_config, listen=args.listen,
+                                          connect=args.connect, default_endpoint=args.zenoh,
+                                          allow_remote=args.allow_remote)
+    zenoh.init_log_from_env_or("error")
+    try:
+        session = zenoh.open(conf)
+    except Exception as exc:  # noqa: BLE001 - zenoh raises ZError
+        raise BindRefused(f"the zenoh router did not start: {str(exc).split(' at /')[0]}; check "
+                          "the endpoints and the files named in --zenoh-config") from None
+    acl = conf.get_json("access_control/enabled") == "true"
+    auth = conf.get_json("transport/auth/usrpwd/dictionary_file") != "null"
+    print(f"zenoh router listening on {', '.join(listen)}"
+          + (f", connected to {', '.join(connect)}" if connect else "")
+          + f"; access control {'on' if acl else 'off'}, user/password "
+          f"{'required' if auth else 'off'}; Ctrl-C stops it", flush=True)
     stop = {"flag": False}
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.update(flag=True))
@@ -669,9 +883,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_server)
 
     p = sub.add_parser("router", help="a zenoh router for several hosts")
-    p.add_argument("--zenoh", default=DEFAULT_ZENOH, metavar="ENDPOINT")
+    p.add_argument("--zenoh", default=DEFAULT_ZENOH, metavar="ENDPOINT",
+                   help="listen endpoint when neither --listen nor the config file gives one "
+                        "(default %(default)s)")
     p.add_argument("--listen", action="append", metavar="ENDPOINT")
     p.add_argument("--connect", action="append", metavar="ENDPOINT")
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE.json5",
+                   help="zenoh 1.x JSON5 config (access_control, transport.auth, "
+                        "transport.link.tls) merged with the loopback-safe defaults; see "
+                        "docs/security.md")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="allow endpoints beyond this machine (they must be tls/ or quic/)")
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("users", help="manage the users file")
@@ -699,10 +921,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks (one JSON object per figure)")
     p.add_argument("name", choices=["tm", "tc", "archive", "sim", "descent", "montecarlo",
-                                    "console", "cameras", "vision"])
+                                    "console", "cameras", "vision", "fuzz", "soak"])
     p.add_argument("--seconds", type=float, default=None,
-                   help="duration (tm: default 10 s; sim: default one orbital period)")
-    p.add_argument("--count", type=int, default=200, help="samples of latency benchmarks")
+                   help="duration (tm: default 10 s; sim: default one orbital period; "
+                        "soak: default 600 s)")
+    p.add_argument("--count", type=int, default=200,
+                   help="samples of latency benchmarks (fuzz: cases, default 100,000)")
     p.set_defaults(func=cmd_bench)
 
     _add_proc_parser(sub)

@@ -15,7 +15,15 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from .dictionary import Dictionary
+from ._interlocks import (
+    InterlockError,
+    Lookup,
+    evaluate,
+    interlocks_for,
+    resolve_override,
+    store_lookup,
+)
+from .dictionary import CommandDef, Dictionary
 from .errors import ArgumentError, CommandStateError
 from .packets import VerificationReport, encode_tc
 
@@ -55,6 +63,13 @@ class CommandRecord:
     state: str = "queued"
     released_by: str | None = None
     raw_hex: str | None = None
+    interlock_override: dict[str, Any] | None = None
+    """Override asked for: ``{"by": user, "names": [...] | "all"}`` (None: none)."""
+    interlocks: list[dict[str, Any]] = field(default_factory=list)
+    """Interlocks checked at transmission: ``{"name", "status": ok | overridden |
+    not_checked, ...}``; an overridden one carries ``by`` and its ``violations``."""
+    retries: int = 0
+    """Operator retries of the same packet after a timeout."""
 
     @property
     def done(self) -> bool:
@@ -95,14 +110,35 @@ class Commander:
         # Start the sequence count away from 0 so a restarted ground segment does not collide
         # with counts the vehicle remembers as executed (its duplicate window).
         self._seq = ((time.time_ns() // 1_000_000) if seq_start is None else seq_start) & 0x3FFF
+        self.interlock_lookup: Lookup | None = None
+        """Latest telemetry for the transmission interlocks (see :meth:`attach_telemetry`);
+        None: interlocks are not evaluated (records say ``not_checked``)."""
+
+    def attach_telemetry(self, store: Any) -> None:
+        """Evaluate transmission interlocks against ``store`` (a
+        :class:`groundops.telemetry.TelemetryStore` on the same clock as this commander)."""
+        self.interlock_lookup = store_lookup(store)
 
     # -- submit / release ---------------------------------------------------------------------
-    def submit(self, name: str, args: dict[str, Any], *, user: str,
-               mode: str | None) -> CommandRecord:
+    def submit(self, name: str, args: dict[str, Any], *, user: str, mode: str | None,
+               override_interlocks: bool | list[str] | None = None) -> CommandRecord:
         """Validate a command against the dictionary and the current mode, then send or hold it.
 
+        A normal command is checked against its transmission interlocks now; a critical one when
+        it is released (the moment it goes out).
+
+        Args:
+            name: Command name.
+            args: Engineering argument values by name.
+            user: Who sends it.
+            mode: Current vehicle mode (None: unknown).
+            override_interlocks: True (all) or names of interlocks to override when violated;
+                the caller has checked the user's ``override_interlock`` right.
+
         Raises:
-            ArgumentError: unknown command, bad argument, or not allowed in ``mode``.
+            ArgumentError: unknown command, bad argument, not allowed in ``mode``, or an override
+                name that is not an interlock of the command.
+            InterlockError: a normal command's interlock is violated and not overridden.
         """
         cmd = self.dictionary.commands.get(name)
         if cmd is None:
@@ -112,10 +148,16 @@ class Commander:
             raise ArgumentError(None, "type", "args must be an object of argument values")
         cmd.encode_args(args)                       # type and range checks
         self.dictionary.check_command_in_mode(cmd, args, mode)
-        now = self._clock()
+        names = resolve_override(interlocks_for(self.dictionary, cmd, args), override_interlocks,
+                                 name)
+        override = None if not override_interlocks else {
+            "by": user, "names": "all" if override_interlocks is True else sorted(names)}
         with self._lock:
+            checked = [] if cmd.is_critical else self._check_interlocks(cmd, args, override)
+            now = self._clock()
             rec = CommandRecord(next(self._ids), name, dict(args), user, cmd.criticality,
-                                cmd.criticality_reason, cmd.apid)
+                                cmd.criticality_reason, cmd.apid, interlock_override=override,
+                                interlocks=checked)
             rec.stages.append(Stage("queued", "ok", now))
             self.records[rec.id] = rec
             if cmd.is_critical:
@@ -127,12 +169,18 @@ class Commander:
             self._transmit(rec)
         return rec
 
-    def release(self, command_id: int, *, user: str) -> CommandRecord:
+    def release(self, command_id: int, *, user: str,
+                override_interlocks: bool | list[str] | None = None) -> CommandRecord:
         """Release a held critical command (by a flight director other than the sender).
+
+        Its transmission interlocks are checked now; a violated one refuses the release and the
+        command stays held (until it expires), unless the sender's or this override covers it.
 
         Raises:
             KeyError: no such command.
             CommandStateError: not awaiting release, or the releaser is the sender.
+            ArgumentError: an override name that is not an interlock of the command.
+            InterlockError: an interlock is violated and not overridden.
         """
         with self._lock:
             rec = self.records[command_id]
@@ -142,12 +190,85 @@ class Commander:
             if user == rec.user:
                 raise CommandStateError(f"{user} sent command {command_id}; a different flight "
                                         "director must release it")
+            cmd = self.dictionary.commands[rec.name]
+            override = rec.interlock_override
+            if override_interlocks:
+                names = resolve_override(interlocks_for(self.dictionary, cmd, rec.args),
+                                         override_interlocks, rec.name)
+                mine = {"by": user, "names": "all" if override_interlocks is True
+                        else sorted(names)}
+                override = mine if override is None else {
+                    "by": f"{override['by']}, {user}",
+                    "names": "all" if "all" in (override["names"], mine["names"])
+                    else sorted({*override["names"], *mine["names"]})}
+            rec.interlocks = self._check_interlocks(cmd, rec.args, override,
+                                                    command_id=command_id)
+            rec.interlock_override = override
             now = self._clock()
             rec.stages[-1].status = "ok"
             rec.stages.append(Stage("released", "ok", now, message=f"released by {user}"))
             rec.released_by = user
             self._transmit(rec)
             return rec
+
+    def retry(self, command_id: int, *, user: str) -> CommandRecord:
+        """Send a timed-out command again, as the same packet (same sequence count).
+
+        The ground never re-sends by itself: a command whose reports stopped (a cut link) is
+        marked ``timeout`` and stays so until an operator retries it. The retry puts the very
+        packet of the first attempt on the bus, so a vehicle that did execute it (only its
+        reports were lost) rejects it as a duplicate instead of executing it twice; the record
+        then says so.
+
+        Raises:
+            KeyError: no such command.
+            CommandStateError: not timed out after being sent.
+        """
+        with self._lock:
+            rec = self.records[command_id]
+            if rec.state != "timeout" or rec.raw_hex is None:
+                raise CommandStateError(
+                    f"command {command_id} is {rec.state}; only a command that was sent and "
+                    "timed out can be retried (send a new one otherwise)")
+            now = self._clock()
+            rec.retries += 1
+            # Keep the first attempt's stages; the retry's onboard stages follow them.
+            for s in rec.stages:
+                if s.stage in ONBOARD_STAGES and s.status in ("timeout", "pending"):
+                    s.stage = f"{s.stage} (attempt {rec.retries})"
+            rec.stages.append(Stage("retry", "ok", now, message=f"retried by {user}"))
+            rec.state = "sent"
+            for stage in ONBOARD_STAGES:
+                rec.stages.append(Stage(stage, "pending", now))
+            self._send(bytes.fromhex(rec.raw_hex))
+            self._notify(rec)
+            return rec
+
+    def _check_interlocks(self, cmd: CommandDef, args: dict[str, Any],
+                          override: dict[str, Any] | None, *,
+                          command_id: int | None = None) -> list[dict[str, Any]]:
+        """Evaluate the interlocks of ``cmd`` now; the record's ``interlocks`` entries.
+
+        Raises:
+            InterlockError: a violated interlock the override does not cover.
+        """
+        if self.interlock_lookup is None:
+            return [{"name": i.name, "status": "not_checked"}
+                    for i in interlocks_for(self.dictionary, cmd, args)]
+        applying, violations = evaluate(self.dictionary, cmd, args, self.interlock_lookup,
+                                        self._clock())
+        covered = set() if override is None else (
+            {i.name for i in applying} if override["names"] == "all" else set(override["names"]))
+        refused = [v for v in violations if v.interlock not in covered]
+        if refused:
+            raise InterlockError(cmd.name, refused, command_id=command_id)
+        out = []
+        for il in applying:
+            mine = [v.as_dict() for v in violations if v.interlock == il.name]
+            out.append({"name": il.name, "status": "overridden", "by": override["by"],
+                        "violations": mine} if mine and override else
+                       {"name": il.name, "status": "ok"})
+        return out
 
     def _transmit(self, rec: CommandRecord) -> None:
         cmd = self.dictionary.commands[rec.name]
@@ -182,6 +303,10 @@ class Commander:
                                  else f"onboard code {report.code}")
                 if report.text:
                     stage.message += f" Onboard: {report.text}"
+                if rec.retries and fc is not None and fc.name == "DUPLICATE":
+                    stage.message += (" The vehicle had received an earlier attempt of this "
+                                      "packet (only its reports were lost); it was not "
+                                      "executed again.")
             if late:
                 stage.message = (stage.message + "; " if stage.message else "") + \
                     "arrived after the stage window"

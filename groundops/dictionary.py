@@ -21,6 +21,7 @@ from typing import Any
 
 import yaml
 
+from ._interlocks import Interlock, parse_interlocks
 from .errors import ArgumentError, DictionaryError
 
 DEFAULT_DICTIONARY = Path(__file__).resolve().parent.parent / "onboard_sim" / "dictionary.yaml"
@@ -150,6 +151,10 @@ class Field:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ArgumentError(self.name, "type", f"'{self.name}' must be a number ({self.type}); "
                                 f"got {value!r}")
+        if isinstance(value, int) and abs(value) > 2**64:
+            # Beyond every wire type (and beyond float: math.isfinite would overflow).
+            raise ArgumentError(self.name, "range", f"'{self.name}' has {len(str(abs(value)))} "
+                                f"digits; it does not fit in {self.type}")
         if not math.isfinite(value):
             raise ArgumentError(self.name, "type", f"'{self.name}' must be a finite number")
         self._check_range(value)
@@ -166,6 +171,9 @@ class Field:
                 raise ArgumentError(self.name, "range", f"'{self.name}' = {value!r} does not fit "
                                     f"in {self.type}")
             return raw_int
+        if self.type == "f32" and abs(raw) > 3.4028234663852886e38:
+            raise ArgumentError(self.name, "range", f"'{self.name}' = {value!r} does not fit in "
+                                "f32")
         return float(raw)
 
     def to_raw_tm(self, value: Any) -> int | float:
@@ -307,7 +315,16 @@ class CommandDef:
             if f.type == "bool" and raw not in (0, 1):
                 raise ArgumentError(f.name, "type", f"'{f.name}' raw value {raw} is not a bool")
             eng = f.to_eng(raw)
-            if f.type not in ("enum", "bool"):
+            if f.type not in ("enum", "bool", "bytes"):
+                # NaN passes both limit comparisons: refuse non-finite values explicitly.
+                if not math.isfinite(eng):
+                    raise ArgumentError(f.name, "range", f"'{f.name}' raw value {eng} is not a "
+                                        "finite number")
+                # The ground sends a limit as the nearest f32, which may lie just outside it.
+                if f.type == "f32" and not f.calibration:
+                    eng = next((float(b) for b in (f.min, f.max) if b is not None
+                                and abs(b) < 3.4e38
+                                and struct.unpack(">f", struct.pack(">f", b))[0] == eng), eng)
                 f._check_range(eng)
             out[f.name] = eng
         return out
@@ -441,6 +458,8 @@ class Dictionary:
     packets: dict[str, PacketDef]
     events: dict[str, EventDef]
     enumerations: dict[str, dict[str, int]]
+    interlocks: tuple[Interlock, ...] = ()
+    """Transmission interlocks (groundops._interlocks), checked by the ground only."""
 
     def __post_init__(self) -> None:
         self.commands_by_key = {(c.apid, c.service, c.subtype): c for c in self.commands.values()}
@@ -522,7 +541,7 @@ def _type_names(types: type | tuple[type, ...]) -> str:
 def _check_keys(ctx: _Ctx, obj: dict, allowed: set[str], entry: str) -> None:
     extra = set(obj) - allowed
     if extra:
-        raise ctx.fail(entry, f"unknown key '{sorted(extra)[0]}'; allowed keys are "
+        raise ctx.fail(entry, f"unknown key '{sorted(extra, key=str)[0]}'; allowed keys are "
                        f"{', '.join(sorted(allowed))}")
 
 
@@ -547,7 +566,7 @@ def _parse_field(ctx: _Ctx, obj: Any, entry: str, enums: Mapping[str, Mapping[st
                 raise ctx.fail(f"{entry}.values", "must be a non-empty mapping label -> value")
         elif "enum" in obj:
             ref = obj["enum"]
-            if ref not in enums:
+            if not isinstance(ref, str) or ref not in enums:
                 raise ctx.fail(f"{entry}.enum", f"unknown enumeration '{ref}'; known: "
                                f"{', '.join(enums)}")
             enum = dict(enums[ref])
@@ -646,6 +665,14 @@ def _unique(ctx: _Ctx, seen: dict, key: Any, entry: str, what: str) -> None:
     seen[key] = entry
 
 
+def _opt_list(ctx: _Ctx, obj: dict, key: str, entry: str) -> list:
+    """An optional list entry (absent, null or empty: none)."""
+    val = obj.get(key) or []
+    if not isinstance(val, list):
+        raise ctx.fail(f"{entry}.{key}", f"must be a list, got {val!r}")
+    return val
+
+
 def load(path: str | Path | None = None) -> Dictionary:
     """Load and validate a spacecraft dictionary.
 
@@ -674,7 +701,7 @@ def load(path: str | Path | None = None) -> Dictionary:
         raise ctx.fail("(file)", "the top level must be a mapping")
     _check_keys(ctx, doc, {"format_version", "vehicle", "spacecraft_id", "apids", "epoch", "modes",
                            "mode_graph", "failure_codes", "commands", "enumerations", "packets",
-                           "events"}, "(top level)")
+                           "events", "interlocks"}, "(top level)")
     if doc.get("format_version") != 1:
         raise ctx.fail("format_version", f"unsupported format_version {doc.get('format_version')!r};"
                        " this groundops reads version 1")
@@ -705,7 +732,10 @@ def load(path: str | Path | None = None) -> Dictionary:
         modes[name] = value
         mode_desc[name] = str(m.get("description", ""))
     enums: dict[str, dict[str, int]] = {"mode": modes}
-    for name, values in (doc.get("enumerations") or {}).items():
+    enum_doc = doc.get("enumerations") or {}
+    if not isinstance(enum_doc, dict):
+        raise ctx.fail("enumerations", "must be a mapping name -> {label: value, ...}")
+    for name, values in enum_doc.items():
         if name == "mode":
             raise ctx.fail("enumerations.mode", "'mode' is reserved for the mode list")
         if not isinstance(values, dict) or not values:
@@ -723,6 +753,8 @@ def load(path: str | Path | None = None) -> Dictionary:
         if kind not in ("autonomous", "commanded"):
             raise ctx.fail(f"{entry}.kind", f"must be autonomous or commanded, got {kind!r}")
         _check_keys(ctx, t, {"from", "to", "kind", "trigger", "command"}, entry)
+        if not isinstance(t.get("command"), (str, type(None))):
+            raise ctx.fail(f"{entry}.command", f"must be a command name, got {t['command']!r}")
         graph.append(Transition(src, dst, kind, t.get("trigger"), t.get("command")))
 
     codes: dict[str, FailureCode] = {}
@@ -732,6 +764,8 @@ def load(path: str | Path | None = None) -> Dictionary:
         code = _req(ctx, c, "code", entry, int)
         name = _req(ctx, c, "name", entry, str)
         _unique(ctx, seen_codes, code, entry, "failure code")
+        if name in codes:
+            raise ctx.fail(entry, f"duplicate failure code name '{name}'")
         codes[name] = FailureCode(code, name, str(c.get("description", "")))
 
     commands: dict[str, CommandDef] = {}
@@ -756,13 +790,13 @@ def load(path: str | Path | None = None) -> Dictionary:
         if crit == "critical" and not reason:
             raise ctx.fail(entry, "a critical command needs a criticality_reason telling the "
                            "flight director what is at stake")
-        allowed = tuple(c.get("allowed_modes") or ())
+        allowed = tuple(_opt_list(ctx, c, "allowed_modes", entry))
         for m in allowed:
-            if m not in modes:
+            if not isinstance(m, str) or m not in modes:
                 raise ctx.fail(f"{entry}.allowed_modes", f"unknown mode '{m}'")
         args = []
         arg_names: dict = {}
-        for j, a in enumerate(c.get("args") or []):
+        for j, a in enumerate(_opt_list(ctx, c, "args", entry)):
             fe = f"{entry}.args[{j}]"
             spec = _parse_field(ctx, a, fe, enums, kind="command")
             _unique(ctx, arg_names, spec["name"], fe, "argument")
@@ -782,6 +816,8 @@ def load(path: str | Path | None = None) -> Dictionary:
         entry = f"{entry} ({name})"
         sid = _req(ctx, p, "sid", entry, int)
         _unique(ctx, seen_sids, sid, entry, "packet SID")
+        if name in packets:
+            raise ctx.fail(entry, f"duplicate packet name '{name}'")
         interval = _req(ctx, p, "interval_ms", entry, int)
         if interval < 10:
             raise ctx.fail(f"{entry}.interval_ms", "must be at least 10 ms")
@@ -807,13 +843,23 @@ def load(path: str | Path | None = None) -> Dictionary:
         sev = _req(ctx, e, "severity", entry, str)
         if sev not in SEVERITIES:
             raise ctx.fail(f"{entry}.severity", f"must be one of {', '.join(SEVERITIES)}")
-        args = [Field(**_parse_field(ctx, a, f"{entry}.args[{j}]", enums, kind="event"))
-                for j, a in enumerate(e.get("args") or [])]
+        if name in events:
+            raise ctx.fail(entry, f"duplicate event name '{name}'")
+        args = []
+        ev_args: dict = {}
+        for j, a in enumerate(_opt_list(ctx, e, "args", entry)):
+            spec = _parse_field(ctx, a, f"{entry}.args[{j}]", enums, kind="event")
+            _unique(ctx, ev_args, spec["name"], f"{entry}.args[{j}]", "argument")
+            args.append(Field(**spec))
         events[name] = EventDef(eid, name, sev, str(e.get("description", "")), tuple(args),
                                 _Layout(args))
 
     for i, t in enumerate(graph):
         if t.command is not None and t.command not in commands:
             raise ctx.fail(f"mode_graph[{i}].command", f"unknown command '{t.command}'")
+    interlocks = parse_interlocks(
+        doc.get("interlocks"), commands=commands,
+        parameters={p.name: p for pk in packets.values() for p in pk.parameters}, modes=modes,
+        fail=ctx.fail)
     return Dictionary(path, vehicle, scid, dict(apids), epoch_ns, modes, mode_desc, tuple(graph),
-                      codes, commands, packets, events, enums)
+                      codes, commands, packets, events, enums, interlocks)

@@ -1,8 +1,9 @@
 """The ground segment core: the zenoh link, TM ingest, commanding, link status and the archive.
 
 :class:`GroundSegment` runs without HTTP (benchmarks and tests use it directly); the FastAPI app in
-:mod:`groundops.app` wraps it. zenoh callbacks only enqueue; one ingest thread decodes, checks
-limits, archives and notifies listeners, so a slow reader never slows ingest.
+:mod:`groundops.app` wraps it. zenoh callbacks only enqueue (TM is queued by zenoh and moved to
+the inbox in batches by a pump thread); one ingest thread decodes, checks limits, archives and
+notifies listeners, so a slow reader never slows ingest.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -31,6 +33,16 @@ from .telemetry import Event, TelemetryStore
 log = logging.getLogger("groundops.ground")
 
 Listener = Callable[[dict[str, Any]], None]
+
+#: TM samples zenoh holds for the ground (in Rust, no GIL) before its receive thread waits.
+TM_CHANNEL = 65_536
+#: Most TM packets the pump hands to the ingest thread at once.
+TM_BATCH = 4096
+#: GIL time slice of the ground's process [s] (CPython's default is 5 ms). The event loop and
+#: the pump mostly wait on I/O and need the GIL back after every syscall; while the ingest
+#: thread is busy each such wait lasts up to one slice (the convoy effect), one cause of the
+#: WebSocket and HTTP lag seen under 2,000 TM packets/s (``groundops bench soak``).
+GIL_SWITCH_INTERVAL_S = 0.001
 
 # Archive topics (documented in docs/archive.md).
 T_TM_RAW, T_TC_RAW = "/tm/raw", "/tc/raw"
@@ -76,6 +88,8 @@ class GroundSegment:
         self.store = TelemetryStore(dictionary)
         self.commander = Commander(dictionary, self._send_tc, self._on_command_change,
                                    clock_ns=clock_ns, seq_start=seq_start)
+        # Transmission interlocks judge the latest telemetry (every mode: local rehearsals too).
+        self.commander.attach_telemetry(self.store)
         self.link_status = "LOS"
         self.link_since_ns = clock_ns()
         self._local_send: Callable[[bytes], None] | None = None
@@ -85,6 +99,7 @@ class GroundSegment:
         self._inbox: queue.Queue[tuple[str, Any, int]] = queue.Queue()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
+        self._pump: threading.Thread | None = None
         self._session: zenoh.Session | None = None
         self._tc_pub: zenoh.Publisher | None = None
         self.last_truth: dict[str, Any] | None = None
@@ -110,13 +125,19 @@ class GroundSegment:
         self._tc_pub = s.declare_publisher(
             self.keys.tc, congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE, priority=zenoh.Priority.INTERACTIVE_HIGH)
-        s.declare_subscriber(self.keys.tm, lambda smp: self._inbox.put(
-            ("tm", smp.payload.to_bytes(), time.time_ns())))
+        # TM is queued by zenoh itself and moved to the inbox in batches by a pump thread: a
+        # Python callback would take the GIL on zenoh's receive thread once per packet.
+        tm_sub = s.declare_subscriber(self.keys.tm, zenoh.handlers.FifoChannel(TM_CHANNEL))
         s.declare_subscriber(self.keys.truth, lambda smp: self._inbox.put(
             ("truth", smp.payload.to_bytes(), time.time_ns())))
         s.liveliness().declare_subscriber(self.keys.alive_all, lambda smp: self._inbox.put(
             ("alive", (str(smp.key_expr), smp.kind == zenoh.SampleKind.PUT), time.time_ns())),
             history=True)
+        if sys.getswitchinterval() > GIL_SWITCH_INTERVAL_S:
+            sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+        self._pump = threading.Thread(target=self._tm_pump, args=(tm_sub,), name="ground-tm-pump",
+                                      daemon=True)
+        self._pump.start()
         for target, name in ((self._ingest_loop, "ingest"), (self._timeout_loop, "timeouts")):
             t = threading.Thread(target=target, name=f"ground-{name}", daemon=True)
             t.start()
@@ -149,12 +170,16 @@ class GroundSegment:
     def stop(self) -> None:
         """Stop threads, close zenoh, finish the archive file."""
         self._stop.set()
-        self._inbox.put(("stop", None, 0))
-        for t in self._threads:
-            t.join(timeout=3.0)
+        # Closing the session ends the TM pump once zenoh's queue is empty; what it received is
+        # in the inbox before the stop marker, so ingest still processes and archives it.
         if self._session is not None:
             self._session.close()
             self._session = None
+        if self._pump is not None:
+            self._pump.join(timeout=3.0)
+        self._inbox.put(("stop", None, 0))
+        for t in self._threads:
+            t.join(timeout=3.0)
         if self.archive is not None:
             self.archive.stop()
 
@@ -185,9 +210,32 @@ class GroundSegment:
             assert self._tc_pub is not None
             self._tc_pub.put(raw)
 
+    def _check_link(self) -> None:
+        # In LOS a command would go nowhere: refuse it rather than lose it silently.
+        if self._local_send is None and self.link_status != "AOS":
+            raise LinkError("no link to the vehicle (LOS since "
+                            f"{self.link_since_ns / 1e9:.1f} s Unix): the command was not sent; "
+                            "send it again after AOS")
+
     def send_command(self, name: str, args: dict[str, Any], *, user: str) -> CommandRecord:
-        """Validate and send (or hold, if critical) a command. Raises ArgumentError."""
+        """Validate and send (or hold, if critical) a command.
+
+        Raises:
+            ArgumentError: Bad command or arguments.
+            LinkError: No link to the vehicle (LOS): nothing was sent or recorded.
+        """
+        self._check_link()
         return self.commander.submit(name, args, user=user, mode=self.store.mode)
+
+    def retry_command(self, command_id: int, *, user: str) -> CommandRecord:
+        """Re-send a timed-out command as the same packet (:meth:`Commander.retry`).
+
+        Raises:
+            KeyError, CommandStateError: See :meth:`Commander.retry`.
+            LinkError: No link to the vehicle.
+        """
+        self._check_link()
+        return self.commander.retry(command_id, user=user)
 
     def simctl(self, body: dict[str, Any], *, timeout_s: float = 10.0) -> dict[str, Any]:
         """Send a sim-control request to the sim's queryable and return its JSON reply."""
@@ -221,11 +269,43 @@ class GroundSegment:
         self._emit({"type": "command", **d})
 
     # -- incoming -----------------------------------------------------------------------------
+    def _tm_pump(self, sub: Any) -> None:
+        """Move TM samples from zenoh's queue to the inbox, many per GIL acquisition.
+
+        Each packet is stamped with its ground reception time as it leaves zenoh's queue (within
+        a GIL time slice of its arrival while the pump keeps up).
+        """
+        while True:
+            batch: list[tuple[bytes, int]] = []
+            try:
+                smp = sub.recv()   # blocks in Rust with the GIL released
+                batch.append((smp.payload.to_bytes(), time.time_ns()))
+                while len(batch) < TM_BATCH and (smp := sub.try_recv()) is not None:
+                    batch.append((smp.payload.to_bytes(), time.time_ns()))
+            except zenoh.ZError:   # the session is closed and its queue empty
+                if batch:
+                    self._inbox.put(("tm_batch", batch, batch[0][1]))
+                if not self._stop.is_set():
+                    log.error("TM reception stopped: the zenoh session closed; restart the "
+                              "server")
+                return
+            except Exception:  # noqa: BLE001 - keep receiving whatever one sample did
+                log.exception("reading a TM sample from zenoh failed")
+            if batch:
+                self._inbox.put(("tm_batch", batch, batch[0][1]))
+
     def _ingest_loop(self) -> None:
         while True:
             kind, item, ground_ns = self._inbox.get()
             if kind == "stop":
                 return
+            if kind == "tm_batch":
+                for raw, t_ns in item:
+                    try:
+                        self._ingest_tm(raw, t_ns)
+                    except Exception:  # noqa: BLE001 - one bad packet must never stop ingest
+                        log.exception("ingest of a TM packet failed")
+                continue
             try:
                 self.ingest(kind, item, ground_ns)
             except Exception:  # noqa: BLE001 - one bad sample must never stop ingest
@@ -274,6 +354,9 @@ class GroundSegment:
                 ground_ns, schema_name="groundops.TmPacket", schema=PARAMS_SCHEMA,
                 publish_time_ns=pkt.obt_ns)
         self._emit(msg)
+        self._publish_alarms(alarms, ground_ns)
+
+    def _publish_alarms(self, alarms: list[Any], ground_ns: int) -> None:
         for alarm in alarms:
             d = alarm.as_dict()
             if self.archive:
@@ -305,6 +388,11 @@ class GroundSegment:
             if self.archive:
                 self.archive.write_json(T_LINK, link, ground_ns, schema_name="groundops.Link")
             self._emit({"type": "link", **link})
+            alarm = self.store.condition_alarm(
+                "link", status == "LOS", severity="critical", value=status,
+                limit="AOS: the vehicle on the bus", now_ns=ground_ns)
+            if alarm is not None:
+                self._publish_alarms([alarm], ground_ns)
 
     def link(self) -> dict[str, Any]:
         """Link status and TM statistics."""

@@ -274,8 +274,8 @@ def decode_tm(raw: bytes, dictionary: Dictionary) -> TmPacket:
     if len(raw) < 6 + 10 + 2:
         raise PacketError("length", f"{len(raw)} bytes is too short for a PUS-C TM packet")
     # Two cheap pre-checks give clear reasons before spacepackets does the full parse.
-    if (raw[0] >> 3) & 0x3 != 0b01:
-        raise PacketError("header", "not a TM packet with a secondary header")
+    if raw[0] >> 5 != 0 or (raw[0] >> 3) & 0x3 != 0b01:
+        raise PacketError("header", "not a CCSDS version-1 TM packet with a secondary header")
     declared = int.from_bytes(raw[4:6], "big") + 7
     if len(raw) != declared:
         raise PacketError("length", f"length field says {declared} bytes, got {len(raw)}")
@@ -285,6 +285,9 @@ def decode_tm(raw: bytes, dictionary: Dictionary) -> TmPacket:
         reason = "crc" if "crc" in (type(exc).__name__ + str(exc)).lower() else "header"
         raise PacketError(reason, f"PUS-C TM check failed: {exc}") from exc
     sph = tm.sp_header
+    if sph.apid not in dictionary.apids.values():
+        raise PacketError("apid", f"APID {sph.apid:#x} is not one of this vehicle's "
+                          f"({', '.join(f'{a:#x}' for a in dictionary.apids.values())})")
     try:
         obt_ns = _fast_ns_from_cds(bytes(tm.timestamp))
     except ValueError as exc:

@@ -158,6 +158,12 @@ class OdState:
             raise PlannerError(
                 f"OD state needs t_ns, r_I_m [3] and v_I_mps [3] (or a truth dict with "
                 f"time_ns, epoch_ns, r_BM_I_m, v_BM_I_mps); missing {exc}") from None
+        except PlannerError:
+            raise
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise PlannerError(
+                f"OD state: t_ns must be an integer (Unix ns), r_I_m and v_I_mps three numbers "
+                f"each ({exc})") from None
 
     @property
     def elements(self) -> Elements:

@@ -227,6 +227,47 @@ class TelemetryStore:
             return alarm
         return None
 
+    def condition_alarm(self, name: str, active: bool, *, severity: str, value: Any,
+                        limit: str, now_ns: int) -> Alarm | None:
+        """Raise or return-to-normal a ground alarm that is not a parameter's limit (the link).
+
+        Latched like a limit alarm: back to normal it stays listed until acknowledged.
+
+        Args:
+            name: What the alarm is about (shown where a parameter name would be).
+            active: The condition holds now.
+            severity: ``warning`` or ``critical``.
+            value: What was seen (e.g. ``"LOS"``).
+            limit: What is expected, in words.
+            now_ns: Ground time, Unix ns.
+
+        Returns:
+            The alarm if it changed, else None.
+        """
+        with self.lock:
+            aid = self._active_alarm.get(name)
+            alarm = self.alarms.get(aid) if aid is not None else None
+            if not active:
+                if alarm is None or alarm.in_limits:
+                    return None
+                alarm.in_limits, alarm.updated_ns = True, now_ns
+                if alarm.state == "acknowledged":
+                    alarm.state = "cleared"
+                    del self._active_alarm[name]
+                return alarm
+            if alarm is None:
+                alarm = Alarm(next(self._alarm_ids), name, severity, value, limit, now_ns,
+                              updated_ns=now_ns)
+                self.alarms[alarm.id] = alarm
+                self._active_alarm[name] = alarm.id
+                return alarm
+            if alarm.in_limits:
+                alarm.in_limits, alarm.value, alarm.updated_ns = False, value, now_ns
+                if alarm.state == "acknowledged":
+                    alarm.state = "active"
+                return alarm
+            return None
+
     def acknowledge(self, alarm_id: int, user: str, now_ns: int) -> Alarm:
         """Acknowledge an alarm; it clears when its parameter is back in limits.
 

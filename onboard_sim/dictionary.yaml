@@ -303,6 +303,78 @@ commands:
       must give the go.
     args: []
 
+# Transmission interlocks (ground only; groundops/_interlocks.py): conditions on the latest
+# telemetry that must hold when the command is transmitted (at submission, or at release for a
+# critical command). Stale (older than 3 packet intervals, or max_age_s), missing or NaN
+# telemetry counts as violated. A flight director may override by name; the override is logged.
+# Conditions: {mode: [..]} or {parameter: P, [mask: M,] equals|in|min|max|abs_max: ...}.
+interlocks:
+  - name: DV_SEQUENCE_CONFIGURED
+    commands: [DV_START]
+    reason: >-
+      Arm only a burn configuration the ground has seen accepted in telemetry (DV_CONFIGURE done,
+      no other sequence armed or burning).
+    require:
+      - {mode: [NORMAL]}
+      - {parameter: dvs_state, equals: CONFIGURED}
+
+  - name: BURN_PROPELLANT
+    commands: [DV_START]
+    reason: >-
+      Below the 20 kg critical propellant limit the tanks may run dry mid-burn (an uncontrolled
+      cut-off and an orbit nobody planned) and nothing is left for the descent.
+    require:
+      - {parameter: fuel_kg, min: 20.0}
+
+  - name: BURN_RATES_LOW
+    commands: [DV_START]
+    reason: >-
+      Do not arm a burn while the vehicle turns faster than the 1 deg/s warning limit: the
+      slew to burn attitude would start from an unsettled, possibly failing, attitude control.
+    require:
+      - {parameter: rate_x_dps, abs_max: 1.0}
+      - {parameter: rate_y_dps, abs_max: 1.0}
+      - {parameter: rate_z_dps, abs_max: 1.0}
+
+  - name: PREDESCENT_COMPLETE
+    commands: [DESCENT_ARM, DESCENT_ENTER]
+    reason: >-
+      Every pre-descent step (OD loaded, SSU off, braking profile, burn-start attitude, target,
+      terrain model, LLRF power, checkout and selection) must be confirmed in telemetry.
+    require:
+      - {mode: [NORMAL]}
+      - {parameter: predescent_steps, mask: 0x1FF, equals: 0x1FF}
+
+  - name: DESCENT_ARMED
+    commands: [DESCENT_ENTER]
+    reason: >-
+      Descent mode is irreversible: enter it only once telemetry confirms DESCENT_ARM
+      (predescent_steps bit 9).
+    require:
+      - {parameter: predescent_steps, mask: 0x200, equals: 0x200}
+
+  - name: DESCENT_PROPELLANT
+    commands: [DESCENT_ARM, DESCENT_ENTER]
+    reason: >-
+      The nominal powered descent uses about 230 kg of propellant; with less than 200 kg the
+      lander cannot reach touchdown even on the nominal trajectory.
+    require:
+      - {parameter: fuel_kg, min: 200.0}
+
+  - name: LLRF1_HEALTHY
+    commands: [LLRF_SELECT]
+    when: {index: 1}
+    reason: Never make navigation use a laser rangefinder that failed its checkout or monitoring.
+    require:
+      - {parameter: llrf1_healthy, equals: true}
+
+  - name: LLRF2_HEALTHY
+    commands: [LLRF_SELECT]
+    when: {index: 2}
+    reason: Never make navigation use a laser rangefinder that failed its checkout or monitoring.
+    require:
+      - {parameter: llrf2_healthy, equals: true}
+
 enumerations:
   # `enum: mode` refers to the mode list above; others are listed here.
   packet_sid: {GNC: 1, ORBIT: 2, SYSTEM: 3, DVSEQ: 4, ATTITUDE: 5, DESCENT: 6, LDS: 7, LDS_THUMB: 8}

@@ -182,7 +182,7 @@ class SimNode:
             else:
                 raise ValueError(f"unknown op {op!r}; use reset, speed, pause, resume, step, "
                                  "fault or status")
-        except (OnboardSimError, ValueError, TypeError, KeyError) as exc:
+        except (OnboardSimError, ValueError, TypeError, KeyError, OverflowError) as exc:
             return {"ok": False, "message": str(exc), "state": self.state()}
         return {"ok": True, "message": msg, "state": self.state()}
 

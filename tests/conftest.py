@@ -65,37 +65,46 @@ def wait_for(predicate, timeout: float, what: str, interval: float = 0.05):
     pytest.fail(f"timed out after {timeout} s waiting for {what}")
 
 
-@pytest.fixture(scope="module")
-def rehearsal(tmp_path_factory) -> Iterator[Rehearsal]:
+@dataclass
+class GroundServer:
+    """A ground server on a loopback port, its users logged in."""
+
+    base_url: str
+    tokens: dict[str, str]
+    app: object
+    server: object
+    thread: threading.Thread
+
+    def client(self, user: str | None = None) -> httpx.Client:
+        headers = {"Authorization": f"Bearer {self.tokens[user]}"} if user else {}
+        return httpx.Client(base_url=self.base_url, headers=headers, timeout=15.0)
+
+    def ground(self):
+        return self.app.state.ground
+
+    def stop(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(10)
+
+
+def serve_ground(tmp: Path, *, connect: list[str], listen: list[str] | None = None,
+                 view=None, procedures_dir: Path | None = None) -> GroundServer:
+    """Start a ground server (thread) with the test users, as ``groundops server`` would."""
     import uvicorn
 
     from groundops.app import ServerConfig, create_app
     from groundops.auth import Authenticator, UserStore
     from groundops.dictionary import load
 
-    tmp = tmp_path_factory.mktemp("rehearsal")
     cheap = argon2.PasswordHasher(time_cost=1, memory_cost=8, parallelism=1)
     store = UserStore(tmp / "users.json", hasher=cheap)
     for name, role in USERS.items():
-        store.add(name, role, PASSWORD)
-    zenoh = f"tcp/127.0.0.1:{free_port()}"
-    # The ground also listens, so a test's rogue peer can reach it (peers do not route).
-    ground_zenoh = f"tcp/127.0.0.1:{free_port()}"
+        store.add(name, role, PASSWORD, replace=True)
     http_port = free_port()
-    sim = start_sim(zenoh, "--speed", "1")
-    from groundops.view3d import LanderView
-
-    view = LanderView(port=free_port()).start()
-    # The library's procedures, copied so that tests can add their own next to them.
-    import shutil
-
-    from groundops.proc.api import procedures_dir
-
-    procs = tmp / "procedures"
-    shutil.copytree(procedures_dir(), procs, ignore=shutil.ignore_patterns("__pycache__"))
-    config = ServerConfig(dictionary=load(), authenticator=Authenticator(store), connect=[zenoh],
-                          listen=[ground_zenoh], archive_dir=tmp / "archive", view=view,
-                          viser_url=view.url, viser_port=view.port, procedures_dir=procs)
+    config = ServerConfig(dictionary=load(), authenticator=Authenticator(store), connect=connect,
+                          listen=listen or [], archive_dir=tmp / "archive", view=view,
+                          viser_url=view.url if view else None,
+                          viser_port=view.port if view else None, procedures_dir=procedures_dir)
     app = create_app(config)
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=http_port,
                                            log_level="warning"))
@@ -109,6 +118,29 @@ def rehearsal(tmp_path_factory) -> Iterator[Rehearsal]:
             r = c.post("/api/login", json={"username": name, "password": PASSWORD})
             assert r.status_code == 200, r.text
             tokens[name] = r.json()["token"]
+    return GroundServer(base, tokens, app, server, thread)
+
+
+@pytest.fixture(scope="module")
+def rehearsal(tmp_path_factory) -> Iterator[Rehearsal]:
+    tmp = tmp_path_factory.mktemp("rehearsal")
+    zenoh = f"tcp/127.0.0.1:{free_port()}"
+    # The ground also listens, so a test's rogue peer can reach it (peers do not route).
+    ground_zenoh = f"tcp/127.0.0.1:{free_port()}"
+    sim = start_sim(zenoh, "--speed", "1")
+    from groundops.view3d import LanderView
+
+    view = LanderView(port=free_port()).start()
+    # The library's procedures, copied so that tests can add their own next to them.
+    import shutil
+
+    from groundops.proc.api import procedures_dir
+
+    procs = tmp / "procedures"
+    shutil.copytree(procedures_dir(), procs, ignore=shutil.ignore_patterns("__pycache__"))
+    gs = serve_ground(tmp, connect=[zenoh], listen=[ground_zenoh], view=view,
+                      procedures_dir=procs)
+    base, tokens, app, server, thread = gs.base_url, gs.tokens, gs.app, gs.server, gs.thread
     reh = Rehearsal(base, zenoh, ground_zenoh, tmp / "archive", sim, tokens, app, view, procs)
     wait_for(lambda: reh.ground().link_status == "AOS", 30, "AOS from the sim")
     try:

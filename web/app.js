@@ -1,7 +1,7 @@
 /**
  * groundops web console: the page's entry module. Header, telemetry table, events, alarms,
  * commanding, session and tabs live here; overview.js (mode graph, key parameters, authority),
- * plots.js, procedures.js, conductor.js and replay.js add the other views. core.js holds the
+ * plots.js, procedures.js, conductor.js, replay.js and images.js add the other views. core.js holds the
  * model, the stream and the helpers every view shares.
  *
  * Rendering rule: a message only changes the model and marks things dirty; DOM writes happen
@@ -19,6 +19,7 @@ import { plotsView, decimate } from './plots.js';
 import { proceduresView } from './procedures.js';
 import { conductorView } from './conductor.js';
 import { replayView } from './replay.js';
+import { imagesView } from './images.js';
 
 // ============================================================================================
 // telemetry helpers: which parameters are the mode, the attitude quaternion and the body rates
@@ -1266,7 +1267,7 @@ function clearState() {
 // views: tabs (the choice is kept in the URL hash, so a link opens the same view)
 // ============================================================================================
 
-const TABS = ['overview', 'telemetry', 'plots', 'commanding', 'procedures', 'conductor', 'replay', 'view3d'];
+const TABS = ['overview', 'telemetry', 'plots', 'images', 'commanding', 'procedures', 'conductor', 'replay', 'view3d'];
 
 const tabsView = {
   current: null,
@@ -1401,6 +1402,7 @@ async function boot() {
   proceduresView.init();
   conductorView.init();
   replayView.init();
+  imagesView.init();
   view3d.init();
   alarmsView.render();
   headerView.renderLink();

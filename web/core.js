@@ -105,6 +105,9 @@ function fmtValue(v, type) {
   if (v === null || v === undefined) return '—';
   if (typeof v === 'number') return fmtNumber(v, type);
   if (typeof v === 'boolean') return v ? 'TRUE' : 'FALSE';
+  // A bytes parameter (hex on the wire) reads as its size and first bytes; the Images view
+  // draws the thumbnails themselves.
+  if (type === 'bytes' && typeof v === 'string') return `${v.length / 2} bytes ${v.slice(0, 16)}…`;
   if (typeof v === 'string') return v;
   if (Array.isArray(v)) return `[${v.map((x) => fmtValue(x, type)).join(', ')}]`;
   try { return JSON.stringify(v); } catch { return String(v); }

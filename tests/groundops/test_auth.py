@@ -315,16 +315,17 @@ def test_authenticator_login_rate_limited_even_with_right_password(store: UserSt
 # -- roles ------------------------------------------------------------------------------------
 
 EXPECTED_RIGHTS = {
-    #                  read   command release authority simctl admin
-    Role.VIEWER: (True, False, False, False, False, False),
-    Role.OPERATOR: (True, True, False, False, False, False),
-    Role.FLIGHT_DIRECTOR: (True, True, True, True, False, True),
-    Role.CONDUCTOR: (True, False, False, False, True, False),
+    #                  read   command release authority simctl admin  override_interlock
+    Role.VIEWER: (True, False, False, False, False, False, False),
+    Role.OPERATOR: (True, True, False, False, False, False, False),
+    Role.FLIGHT_DIRECTOR: (True, True, True, True, False, True, True),
+    Role.CONDUCTOR: (True, False, False, False, True, False, False),
 }
 
 
 def test_role_table() -> None:
-    actions = ("read", "command", "release", "authority", "simctl", "admin")
+    actions = ("read", "command", "release", "authority", "simctl", "admin",
+               "override_interlock")
     assert set(actions) == set(ACTIONS)
     for role, rights in EXPECTED_RIGHTS.items():
         assert tuple(role_allows(role, a) for a in actions) == rights, role
