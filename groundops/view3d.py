@@ -1061,6 +1061,10 @@ class LanderView:
                 self._lock.notify_all()
 
 
+_VIEW_PACKETS = frozenset({"GNC", "ORBIT", "DESCENT"})
+"""The TM packets the 3D view draws from."""
+
+
 def view_listener(view: LanderView) -> Callable[[dict[str, Any]], None]:
     """A ground-segment listener (``GroundSegment.add_listener``) that feeds ``view``.
 
@@ -1075,10 +1079,12 @@ def view_listener(view: LanderView) -> Callable[[dict[str, Any]], None]:
         try:
             kind = msg.get("type")
             if kind == "tm":
+                packet, obt_ns = msg.get("packet"), msg.get("obt_ns")
+                if packet not in _VIEW_PACKETS:
+                    return      # most of the TM: nothing for the view, keep the ingest thread free
                 params = msg.get("params") or {}
                 values = {k: (v.get("value") if isinstance(v, Mapping) else v)
                           for k, v in params.items()}
-                packet, obt_ns = msg.get("packet"), msg.get("obt_ns")
                 if packet == "GNC":
                     q = [values.get(k) for k in ("q_BI_w", "q_BI_x", "q_BI_y", "q_BI_z")]
                     if all(c is None for c in q):
