@@ -70,6 +70,7 @@ class ServerConfig:
     viser_port: int | None = None
     view: Any = None  # groundops.view3d.LanderView, fed from telemetry when given
     procedures_dir: Path | None = None  # None: the repository's procedures/
+    release_expiry_s: float | None = None  # None: DEFAULT_WINDOWS_S["awaiting_release"] (600 s)
 
 
 class _Client:
@@ -200,7 +201,9 @@ def create_app(config: ServerConfig) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         ground = GroundSegment(config.dictionary, vehicle=config.vehicle, connect=config.connect,
                                listen=config.listen, zenoh_mode=config.zenoh_mode,
-                               archive_dir=config.archive_dir)
+                               archive_dir=config.archive_dir,
+                               command_windows_s=None if config.release_expiry_s is None else
+                               {"awaiting_release": config.release_expiry_s})
         hub = Hub(asyncio.get_running_loop())
         ground.add_listener(hub.publish_threadsafe)
         if config.view is not None:

@@ -123,6 +123,10 @@ def _common(p: argparse.ArgumentParser, *, sim: bool = True, server: bool = True
                        help="archive directory (default: the user's data directory)")
         p.add_argument("--users", type=Path, default=None, metavar="FILE",
                        help="users file (default: the user's config directory)")
+        p.add_argument("--release-expiry-s", type=_positive_seconds, default=None,
+                       metavar="SECONDS",
+                       help="a held critical command expires unless a flight director "
+                            "releases it within this time (default 600)")
         p.add_argument("--bind", default=LOOPBACK, metavar="ADDRESS",
                        help="address the HTTP server listens on (default %(default)s: this "
                             "machine only); any other needs --allow-remote and TLS")
@@ -132,6 +136,16 @@ def _common(p: argparse.ArgumentParser, *, sim: bool = True, server: bool = True
                        help="serve HTTPS with this PEM certificate (chain); needs --tls-key")
         p.add_argument("--tls-key", type=Path, default=None, metavar="FILE",
                        help="PEM private key of --tls-cert")
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a positive number of seconds")
+    return v
 
 
 def _users_store(path: Path | None):
@@ -187,7 +201,8 @@ def _server_config(args: argparse.Namespace, *, view=None):
         dictionary=_load_dictionary(args.dictionary), authenticator=Authenticator(store),
         vehicle=args.vehicle, connect=connect, listen=listen, zenoh_mode=mode,
         archive_dir=args.archive or default_archive_dir(),
-        viser_url=view.url if view else None, viser_port=view.port if view else None, view=view)
+        viser_url=view.url if view else None, viser_port=view.port if view else None, view=view,
+        release_expiry_s=args.release_expiry_s)
 
 
 def _serve(config, port: int, *, host: str = LOOPBACK, tls_cert: Path | None = None,

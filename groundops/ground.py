@@ -76,7 +76,8 @@ class GroundSegment:
                  connect: list[str] | None = None, listen: list[str] | None = None,
                  zenoh_mode: str = "peer", archive_dir: Path | None = None,
                  clock_ns: Callable[[], int] = time.time_ns,
-                 seq_start: int | None = None) -> None:
+                 seq_start: int | None = None,
+                 command_windows_s: dict[str, float] | None = None) -> None:
         self.dictionary = dictionary
         self.keys = Keys(vehicle)
         self.vehicle = vehicle
@@ -87,7 +88,8 @@ class GroundSegment:
         self._clock = clock_ns
         self.store = TelemetryStore(dictionary)
         self.commander = Commander(dictionary, self._send_tc, self._on_command_change,
-                                   clock_ns=clock_ns, seq_start=seq_start)
+                                   clock_ns=clock_ns, seq_start=seq_start,
+                                   windows_s=command_windows_s)
         # Transmission interlocks judge the latest telemetry (every mode: local rehearsals too).
         self.commander.attach_telemetry(self.store)
         self.link_status = "LOS"

@@ -88,12 +88,14 @@ class GroundServer:
 
 
 def serve_ground(tmp: Path, *, connect: list[str], listen: list[str] | None = None,
-                 view=None, procedures_dir: Path | None = None) -> GroundServer:
+                 view=None, procedures_dir: Path | None = None,
+                 token_ttl_s: float | None = None,
+                 release_expiry_s: float | None = None) -> GroundServer:
     """Start a ground server (thread) with the test users, as ``groundops server`` would."""
     import uvicorn
 
     from groundops.app import ServerConfig, create_app
-    from groundops.auth import Authenticator, UserStore
+    from groundops.auth import Authenticator, TokenStore, UserStore
     from groundops.dictionary import load
 
     cheap = argon2.PasswordHasher(time_cost=1, memory_cost=8, parallelism=1)
@@ -101,10 +103,13 @@ def serve_ground(tmp: Path, *, connect: list[str], listen: list[str] | None = No
     for name, role in USERS.items():
         store.add(name, role, PASSWORD, replace=True)
     http_port = free_port()
-    config = ServerConfig(dictionary=load(), authenticator=Authenticator(store), connect=connect,
+    authenticator = Authenticator(store, tokens=TokenStore(ttl_s=token_ttl_s)
+                                  if token_ttl_s else None)
+    config = ServerConfig(dictionary=load(), authenticator=authenticator, connect=connect,
                           listen=listen or [], archive_dir=tmp / "archive", view=view,
                           viser_url=view.url if view else None,
-                          viser_port=view.port if view else None, procedures_dir=procedures_dir)
+                          viser_port=view.port if view else None, procedures_dir=procedures_dir,
+                          release_expiry_s=release_expiry_s)
     app = create_app(config)
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=http_port,
                                            log_level="warning"))
