@@ -694,6 +694,9 @@ def console_router(auth: Authenticator, ground_of: Callable[[Request], Any],
         path = _resolve_file(g.archive_dir, body.file)
         truth = truth_near([path], body.t_ns)
         used, err = None, None
+        hold = getattr(view, "hold_live", None)
+        if callable(hold):
+            hold()      # live telemetry would overwrite the replayed state in the 3D view
         if truth is not None:
             try:
                 used = push_truth_to_view(view, truth)
@@ -704,6 +707,15 @@ def console_router(auth: Authenticator, ground_of: Callable[[Request], Any],
         if body.state:
             out["snapshot"] = state_at([path], g.dictionary, body.t_ns)
         return out
+
+    @r.post("/api/archive/replay/end", tags=["archive"])
+    def end_replay(_u: User = reader) -> dict[str, Any]:
+        """The replay ended: the 3D view draws live telemetry again (seeks hold it, and the
+        hold lapses 10 minutes after the last seek)."""
+        release = getattr(view, "release_live", None)
+        if callable(release):
+            release()
+        return {"live": True}
 
     return r
 

@@ -915,6 +915,28 @@ class LanderView:
             self._track.trim(t)
             self._accept_locked()
 
+    # --- replay hold -------------------------------------------------------------------------
+    _live_held_until: float = 0.0
+
+    def hold_live(self, seconds: float = 600.0) -> None:
+        """Stop drawing live telemetry for ``seconds`` (a replay is showing archived states);
+        every replay seek renews it, :meth:`release_live` ends it. The hold lapses by itself so
+        a replay left open in a closed browser does not freeze the view.
+
+        Args:
+            seconds: Hold length, s of wall time.
+        """
+        self._live_held_until = time.monotonic() + float(seconds)
+
+    def release_live(self) -> None:
+        """Draw live telemetry again (the replay ended)."""
+        self._live_held_until = 0.0
+
+    @property
+    def live_held(self) -> bool:
+        """Live telemetry is not drawn (a replay holds the view)."""
+        return time.monotonic() < self._live_held_until
+
     def set_camera(self, preset: str) -> None:
         """Apply a camera preset to every browser and as the initial camera of new ones.
 
@@ -1076,6 +1098,8 @@ def view_listener(view: LanderView) -> Callable[[dict[str, Any]], None]:
     """
 
     def on_msg(msg: dict[str, Any]) -> None:
+        if view.live_held:
+            return      # a replay is showing the archive: live data would overwrite it
         try:
             kind = msg.get("type")
             if kind == "tm":

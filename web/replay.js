@@ -116,6 +116,8 @@ export const replayView = {
     model.runs.clear();
     emit('commands:reset');
     emit('replay:state', null);
+    // The 3D view was held on the replay's states; let it draw live telemetry again.
+    api('POST', '/api/archive/replay/end').catch(() => {});
     if (toLive) {
       // A fresh connection brings a fresh live snapshot (parameters, events, alarms, commands).
       stream.stop();

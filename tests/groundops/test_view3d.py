@@ -710,3 +710,23 @@ def test_without_truth_the_lander_stands_at_the_onboard_navigation(view: LanderV
     r_later, _ = _circular(0.5)  # carried to the attitude's time (display time) by two-body
     np.testing.assert_allclose(_node(view, LANDER_NODE).position, r_later, atol=2e-3)
     assert not _node(view, v3d.NAV_NODE).visible and not _node(view, v3d.GHOST_NODE).visible
+
+
+def test_a_replay_holds_live_telemetry_off_the_view_until_it_ends(view: LanderView):
+    """While a replay shows archived states, live attitude telemetry must not overwrite them;
+    when the replay ends, live telemetry is drawn again."""
+    listener = v3d.view_listener(view)
+
+    def gnc(q):
+        return {"type": "tm", "packet": "GNC", "obt_ns": EPOCH_NS, "params": {
+            k: {"value": c} for k, c in zip(("q_BI_w", "q_BI_x", "q_BI_y", "q_BI_z"), q)}}
+    replayed, live = (1.0, 0.0, 0.0, 0.0), (0.5, 0.5, 0.5, 0.5)
+    view.hold_live()
+    view.update_attitude(replayed)              # what the replay seek pushes
+    listener(gnc(live))                          # live TM still arriving
+    assert view.flush(5.0)
+    np.testing.assert_allclose(_node(view, LANDER_NODE).wxyz, replayed, atol=1e-12)
+    view.release_live()
+    listener(gnc(live))
+    assert view.flush(5.0)
+    np.testing.assert_allclose(_node(view, LANDER_NODE).wxyz, live, atol=1e-12)

@@ -21,6 +21,7 @@ COMMAND = {"operator", "flight_director"}
 EXPECTED: dict[str, set[str]] = {
     "/api/logout": READ,
     "/api/archive/replay/seek": READ,
+    "/api/archive/replay/end": READ,
     "/api/commands": COMMAND,
     "/api/commands/{command_id}/release": {"flight_director"},
     "/api/commands/{command_id}/retry": COMMAND,
