@@ -42,6 +42,8 @@ log = logging.getLogger("groundops.app")
 
 CLIENT_QUEUE = 2000
 HEARTBEAT_S = 1.0
+STREAM_BATCH = 256
+"""Most messages in one ``batch`` frame of the live stream."""
 # Live messages are trees the ground builds: no circular check (a third of the encoding time).
 _STREAM_JSON = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False, check_circular=False)
 
@@ -546,7 +548,8 @@ def create_app(config: ServerConfig) -> FastAPI:
 
     # -- live stream --------------------------------------------------------------------------
     @app.websocket("/api/stream")
-    async def stream(ws: WebSocket, user: User = Depends(auth.dependency("read"))) -> None:
+    async def stream(ws: WebSocket, user: User = Depends(auth.dependency("read")),
+                     batch: bool = False) -> None:
         # Only the console's own origin (a page elsewhere must not ride a user's token).
         origin = ws.headers.get("origin")
         if origin is not None and origin.split("://", 1)[-1] != ws.headers.get("host"):
@@ -575,7 +578,13 @@ def create_app(config: ServerConfig) -> FastAPI:
                     await ws.send_json({"type": "heartbeat", "ground_ns": time.time_ns(),
                                         "dropped": client.dropped, "link": g.link()})
                     continue
-                await ws.send_text(client.pop())
+                if batch and len(client.queue) > 1:
+                    # One frame for what is queued (``batch=true``, the console): a frame costs
+                    # the server a send and the page a task, whatever its size.
+                    texts = [client.pop() for _ in range(min(len(client.queue), STREAM_BATCH))]
+                    await ws.send_text('{"type":"batch","messages":[' + ",".join(texts) + "]}")
+                else:
+                    await ws.send_text(client.pop())
             await ws.close(code=1013, reason=f"too slow: {CLIENT_QUEUE} events, alarms or "
                            "commands are waiting; reconnect for a fresh snapshot")
         except (WebSocketDisconnect, RuntimeError):

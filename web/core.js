@@ -551,7 +551,7 @@ const stream = {
 
   url() {
     const proto = location.protocol === 'https:' ? 'wss' : 'ws';
-    return `${proto}://${location.host}/api/stream?token=${encodeURIComponent(session.token || '')}`;
+    return `${proto}://${location.host}/api/stream?batch=true&token=${encodeURIComponent(session.token || '')}`;
   },
 
   connect() {
