@@ -23,7 +23,7 @@ import math
 import os
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -43,6 +43,10 @@ class TrialResult:
         render_ms: Render time per frame, ms.
         solutions: Solutions delivered; invalid ones are not in ``errors_mps``.
         invalid: Invalid solutions.
+        times_s: (n,) delivery time of each valid solution from the trial start, s.
+        truth_mps: (n, 2) truth (east, north) velocity at those times, m/s.
+        height_m: (n,) truth CoM height above the terrain under it at those times, m.
+        valid_seq: Validity of every delivered solution in order (True valid).
     """
 
     errors_mps: np.ndarray
@@ -53,6 +57,10 @@ class TrialResult:
     render_ms: list[float]
     solutions: int
     invalid: int
+    times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    truth_mps: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    height_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    valid_seq: list[bool] = field(default_factory=list)
 
 
 def sun_vector(elevation_deg: float, azimuth_deg: float = 92.0) -> np.ndarray:
@@ -98,6 +106,7 @@ def velocity_trial(scene, rng: np.random.Generator, altitude_m: float, size: int
     att_err = _rot(np.radians(rng.normal(0.0, 0.01, 3)))
     h_bias = rng.normal(0.0, 0.1)
     errs, proc, rend = [], [], []
+    times, truths, heights, seq = [], [], [], []
     n_inv = n_sol = 0
     last_stamp = None
     dt = 0.1
@@ -146,14 +155,21 @@ def velocity_trial(scene, rng: np.random.Generator, altitude_m: float, size: int
             proc.append(vp.proc_ms_log[-1])
         if sol is not None and sol.t_ns != last_stamp:
             last_stamp = sol.t_ns
+            seq.append(bool(sol.valid))
             if sol.valid:
-                v_true = v0[:2] + acc[:2] * (sol.t_ns * 1e-9)
+                ts = sol.t_ns * 1e-9
+                v_true = v0[:2] + acc[:2] * ts
                 errs.append(np.array(sol.v_lateral_en_mps) - v_true)
+                times.append(ts)
+                truths.append(v_true)
+                heights.append(float(p[2] - scene.ground_height(p[0], p[1])))
                 n_sol += 1
             else:
                 n_inv += 1
     return TrialResult(np.array(errs).reshape(-1, 2), altitude_m,
-                       float(scene.sun_elevation_deg), seed, proc, rend, n_sol, n_inv)
+                       float(scene.sun_elevation_deg), seed, proc, rend, n_sol, n_inv,
+                       np.array(times), np.array(truths).reshape(-1, 2), np.array(heights),
+                       seq)
 
 
 def trial_terrain(seed: int, small: bool = True):

@@ -61,7 +61,7 @@ Descent (issue 4):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -163,6 +163,18 @@ class LdsConfig:
         spot_sigma_m: Noise of the safe-spot vector per axis, m.
         truth_safe_spot: Move the spot to the nearest hazard-free footprint of the truth
             terrain (within 20 m of the offset point); False: the offset point as is.
+        fit_sigma_mps: Fitted error model (:meth:`fitted`; 0: the bias/noise model above):
+            per-axis RMS error at ``fit_ref_height_m``, m/s. Per axis, the error is
+            ``σ(h) k (√f b + √(1 − f) x(t))`` with σ(h) = fit_sigma (h / ref)^−exponent, k a
+            per-descent lognormal scale (E k² = 1, log-σ ``fit_scale_log_sigma``), b a
+            per-descent N(0, 1) constant, x(t) a unit first-order Gauss-Markov process of
+            correlation time ``fit_corr_time_s`` (0: white), f = ``fit_bias_fraction``.
+        fit_ref_height_m: Reference CoM height of ``fit_sigma_mps``, m.
+        fit_height_exponent: σ ∝ h^−exponent.
+        fit_bias_fraction: Share of the variance constant over a descent.
+        fit_corr_time_s: Correlation time of the rest, s.
+        fit_scale_log_sigma: Log-standard deviation of the per-descent scale k.
+        dropout_prob: Probability that a solution is invalid.
     """
 
     rate_hz: float = 5.0
@@ -175,6 +187,27 @@ class LdsConfig:
     truth_safe_spot: bool = True
     ssid_altitude_m: float = 80.0
     spot_sigma_m: float = 0.2
+    fit_sigma_mps: float = 0.0
+    fit_ref_height_m: float = 30.0
+    fit_height_exponent: float = 0.0
+    fit_bias_fraction: float = 0.0
+    fit_corr_time_s: float = 0.0
+    fit_scale_log_sigma: float = 0.0
+    dropout_prob: float = 0.0
+
+    @classmethod
+    def fitted(cls, size_px: int = 512, **overrides: object) -> LdsConfig:
+        """The error model fitted to the PCOC pipeline's open-loop errors at ``size_px``²
+        frames (:data:`onboard_sim._lds_fit.PCOC_FITTED`: parameters and provenance), with
+        the PCOC's altitude envelope (camera 3-150 m above the plane: CoM 3.6-150 m) and no
+        magnitude cap; ``overrides`` replace fields.
+
+        Raises:
+            KeyError: No fit at that size (the message lists the fitted sizes).
+        """
+        from ._lds_fit import fitted_config
+
+        return replace(fitted_config(size_px), **overrides)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -322,6 +355,15 @@ class DescentCamera:
         self.rng = rng
         b = rng.uniform(-config.bias_max_mps, config.bias_max_mps, 2)
         self.bias_en_mps = (float(b[0]), float(b[1]))
+        self._fit: tuple[float, float, float, float, float] | None = None
+        """Fitted model's per-descent draws: k, b_e, b_n, and the Gauss-Markov state x_e, x_n
+        (drawn after the uniform bias, so the bias/noise model's stream is unchanged)."""
+        if config.fit_sigma_mps > 0.0:
+            d = rng.standard_normal(5)
+            sk = config.fit_scale_log_sigma
+            self._fit = (math.exp(sk * float(d[0]) - sk * sk), float(d[1]), float(d[2]),
+                         float(d[3]), float(d[4]))
+        self._fit_t_ns: int | None = None
         self.spot_M: Vec3 | None = None
         """Safe spot, frame M (fixed when identification first runs)."""
         self._period_ns = max(1, int(round(1e9 / config.rate_hz)))
@@ -348,8 +390,14 @@ class DescentCamera:
         en = math.hypot(e[0], e[1])
         e = (e[0] / en, e[1] / en, 0.0) if en > 1e-12 else (0.0, 1.0, 0.0)
         nn = (u[1] * e[2] - u[2] * e[1], u[2] * e[0] - u[0] * e[2], u[0] * e[1] - u[1] * e[0])
-        err = (self.bias_en_mps[0] + cfg.noise_sigma_mps * float(n[0]),
-               self.bias_en_mps[1] + cfg.noise_sigma_mps * float(n[1]))
+        if self._fit is not None:
+            err = self._fitted_error(t_ns, h, float(n[0]), float(n[1]))
+            if cfg.dropout_prob > 0.0 and self.rng.random() < cfg.dropout_prob:
+                self._last = LdsReading(t_ns, False)
+                return self._last
+        else:
+            err = (self.bias_en_mps[0] + cfg.noise_sigma_mps * float(n[0]),
+                   self.bias_en_mps[1] + cfg.noise_sigma_mps * float(n[1]))
         em = math.hypot(*err)
         if em > cfg.error_max_mps:
             err = (err[0] * cfg.error_max_mps / em, err[1] * cfg.error_max_mps / em)
@@ -382,6 +430,27 @@ class DescentCamera:
                         dn + cfg.spot_sigma_m * float(n[3]))
         self._last = LdsReading(t_ns, True, (ve, vn), spot)
         return self._last
+
+    def _fitted_error(self, t_ns: int, h: float, n_e: float, n_n: float
+                      ) -> tuple[float, float]:
+        """(east, north) error of the fitted model at ``t_ns`` with the CoM ``h`` m up, from
+        this sample's unit normal draws (see :class:`LdsConfig`), m/s."""
+        cfg = self.config
+        k, b_e, b_n, x_e, x_n = self._fit  # type: ignore[misc]
+        tau = cfg.fit_corr_time_s
+        if tau > 0.0 and self._fit_t_ns is not None:
+            phi = math.exp(-(t_ns - self._fit_t_ns) * 1e-9 / tau)
+            q = math.sqrt(max(0.0, 1.0 - phi * phi))
+            x_e, x_n = phi * x_e + q * n_e, phi * x_n + q * n_n
+        elif tau <= 0.0:
+            x_e, x_n = n_e, n_n
+        self._fit = (k, b_e, b_n, x_e, x_n)
+        self._fit_t_ns = t_ns
+        f = min(1.0, max(0.0, cfg.fit_bias_fraction))
+        s = cfg.fit_sigma_mps * k * (max(h, 0.1) / cfg.fit_ref_height_m) ** (
+            -cfg.fit_height_exponent)
+        a, c = math.sqrt(f), math.sqrt(1.0 - f)
+        return s * (a * b_e + c * x_e), s * (a * b_n + c * x_n)
 
 
 class Vehicle:
@@ -657,6 +726,51 @@ class Vehicle:
                 u.failed = False
         for k in (1, 2):
             self.set_camera_failed(k, False)
+
+    def replace_terrain(self, terrain: Terrain, rng: np.random.Generator,
+                        lds_cameras: LdsCameraConfig | None = None) -> None:
+        """Put the vehicle over another truth terrain (Monte Carlo over terrain seeds from one
+        checkpoint, :mod:`groundops._terminal_campaign`).
+
+        The contact model and the descent cameras (measurement model or rendered pair, with
+        new misalignment and noise draws from ``rng``; failure flags kept) are rebuilt on
+        ``terrain``; the rangefinders read ``self.terrain`` at read time. Only sound while
+        nothing the flight software keeps has been sensed on the old terrain (before the SLRFs
+        acquire; the caller clears the PCOC's keyframes).
+
+        Args:
+            terrain: The new truth terrain (same landing site frame).
+            rng: Generator of the camera draws (own stream).
+            lds_cameras: New rendered-camera configuration (e.g. another Sun elevation), or
+                None to keep it.
+
+        Raises:
+            ConfigurationError: The vehicle has no terrain (``terrain_seed`` None) or has
+                already touched down.
+        """
+        from .contact import ContactModel
+
+        if self.terrain is None or self.contact is None or self.moon_frame is None:
+            raise ConfigurationError("replace_terrain needs a vehicle built with a terrain "
+                                     "(VehicleConfig.terrain_seed not None)")
+        if self.contact.landed:
+            raise ConfigurationError("replace_terrain: the vehicle has touched down; swap the "
+                                     "terrain while it is airborne")
+        if lds_cameras is not None:
+            self.config = replace(self.config, lds_cameras=lds_cameras)
+        self.terrain = terrain
+        self.contact = ContactModel(terrain, self.moon_frame, self.contact.config)
+        if self.lds_cameras is not None:
+            from .cameras import LdsCameras
+
+            failed = list(self.lds_cameras.failed)
+            self.lds_cameras = LdsCameras(self.config.lds_cameras, terrain, self.epoch_ns, rng)
+            for k in (1, 2):
+                self.lds_cameras.set_failed(k, failed[k - 1])
+        if self.camera is not None:
+            failed_model = self.camera.failed
+            self.camera = DescentCamera(self.config.lds, terrain, rng)
+            self.camera.failed = failed_model
 
     # --- physics -----------------------------------------------------------------------------
 

@@ -96,11 +96,16 @@ class Campaign:
         start: ``"descent"`` or ``"pre-descent"``.
         checkpoint_seed: Seed of the nominal checkpoint (scenario seed).
         max_flight_s: Longest flight before a run is declared failed, s.
+        lds_model: Descent-camera measurement model: ``"default"`` (the scenario's
+            hand-picked bias and noise) or ``"fitted"`` (fitted to the PCOC pipeline's
+            errors, :meth:`onboard_sim.vehicle.LdsConfig.fitted`, 512² frames; its draws from
+            a stream of its own, so the dispersions are unchanged).
     """
 
     start: str = "descent"
     checkpoint_seed: int = 0
     max_flight_s: float = 1500.0
+    lds_model: str = "default"
     dispersions: Dispersions = field(default_factory=Dispersions)
     criteria: Criteria = field(default_factory=Criteria)
 
@@ -121,7 +126,7 @@ class Campaign:
             if extra:
                 raise CampaignError(f"campaign {name}: unknown key(s) {', '.join(sorted(extra))};"
                                     f" known: {', '.join(sorted(known))}")
-        extra = set(d) - {"start", "checkpoint_seed", "max_flight_s"}
+        extra = set(d) - {"start", "checkpoint_seed", "max_flight_s", "lds_model"}
         if extra:
             raise CampaignError(f"campaign: unknown key(s) {', '.join(sorted(extra))}")
         try:
@@ -133,6 +138,9 @@ class Campaign:
             raise CampaignError(f"campaign: {exc}") from exc
         if c.start not in ("descent", "pre-descent"):
             raise CampaignError("campaign start must be 'descent' or 'pre-descent'")
+        if c.lds_model not in ("default", "fitted"):
+            raise CampaignError(f"campaign lds_model must be 'default' or 'fitted', got "
+                                f"{c.lds_model!r}")
         lo, hi = dd.mass_kg
         if not 220.0 < lo <= hi < 465.0:
             raise CampaignError(f"dispersions mass_kg {dd.mass_kg}: need 220 < min <= max < 465 "
@@ -264,11 +272,39 @@ def disperse(sc: Any, rng: np.random.Generator, d: Dispersions) -> dict[str, Any
             "rct_thrust_k_max": float(k_rct.max()), "isp_k": k_isp, "llrf_tilt_deg": llrf_tilt}
 
 
+def use_fitted_lds(sc: Any, rng: np.random.Generator) -> None:
+    """Put the fitted LDS error model (:meth:`onboard_sim.vehicle.LdsConfig.fitted`) in the
+    vehicle's measurement model; rate and safe-spot settings stay the scenario's.
+
+    Raises:
+        CampaignError: The vehicle has no measurement model (no terrain, or the rendered
+            cameras).
+    """
+    from onboard_sim.vehicle import DescentCamera, LdsConfig
+
+    veh = sc.vehicle
+    old = veh.camera
+    if old is None:
+        raise CampaignError("lds_model 'fitted' needs the descent-camera measurement model "
+                            "(a terrain and lds_source 'model')")
+    o = old.config
+    cfg = replace(LdsConfig.fitted(), rate_hz=o.rate_hz,
+                  safe_spot_offset_en_m=o.safe_spot_offset_en_m,
+                  truth_safe_spot=o.truth_safe_spot, ssid_altitude_m=o.ssid_altitude_m,
+                  spot_sigma_m=o.spot_sigma_m)
+    veh.config = replace(veh.config, lds=cfg)
+    veh.camera = DescentCamera(cfg, veh.terrain, rng)
+    veh.camera.failed = old.failed
+
+
 def prepare_run(campaign: Campaign, campaign_seed: int, index: int) -> tuple[Any, dict]:
     """The dispersed spacecraft of run ``index`` (ready to fly) and its inputs."""
     sc = copy.deepcopy(checkpoint(campaign.start, campaign.checkpoint_seed))
     rng = np.random.Generator(np.random.PCG64(run_seed(campaign_seed, index)))
     inputs = disperse(sc, rng, campaign.dispersions)
+    if campaign.lds_model == "fitted":
+        use_fitted_lds(sc, np.random.Generator(np.random.PCG64(np.random.SeedSequence(
+            [int(campaign_seed), int(index), 0x1D5]))))
     if campaign.start == "pre-descent":
         from onboard_sim.descent_scenarios import fly_predescent
 
