@@ -41,7 +41,6 @@ worker).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import copy
 import csv
 import json
@@ -50,7 +49,6 @@ import multiprocessing as mp
 import os
 import sys
 import time
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -58,6 +56,7 @@ from typing import Any
 import numpy as np
 
 import groundops.montecarlo._campaign  # noqa: F401  (copy support: memoryviews, OpenCV ORB)
+from onboard_sim._terrain_synth import terrain_cache_off
 
 LATERAL_MAX_MPS = 0.5
 """Issue 7: lateral touchdown speed bound, m/s."""
@@ -138,19 +137,6 @@ def _enu_axes_I(veh: Any) -> tuple[np.ndarray, np.ndarray]:
     return enu_M @ M, M
 
 
-@contextlib.contextmanager
-def _terrain_cache_off() -> Iterator[None]:
-    """No terrain disk cache inside (``GROUNDOPS_TERRAIN_CACHE=off``), restored after."""
-    key = "GROUNDOPS_TERRAIN_CACHE"
-    old = os.environ.get(key)
-    os.environ[key] = "off"
-    try:
-        yield
-    finally:
-        if old is None:
-            del os.environ[key]
-        else:
-            os.environ[key] = old
 
 
 def prepare_run(c: TerminalCampaign, campaign_seed: int, index: int) -> tuple[Any, dict]:
@@ -181,7 +167,7 @@ def prepare_run(c: TerminalCampaign, campaign_seed: int, index: int) -> tuple[An
     veh = sc.vehicle
     # generate_terrain, not default_terrain: its lru cache would keep 4 seeds (1 GB) alive;
     # a run's seed is used once, so it is not written to the disk cache (86 MB a seed)
-    with _terrain_cache_off():
+    with terrain_cache_off():
         terr = generate_terrain(default_site(), TerrainConfig(), terrain_seed)
     cams = replace(veh.config.lds_cameras, sun_elevation_deg=sun_el)
     veh.replace_terrain(terr, np.random.Generator(np.random.PCG64(cam_seq)), cams)

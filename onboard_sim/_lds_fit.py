@@ -48,13 +48,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-import os
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from ._terrain_synth import terrain_cache_off
 
 if TYPE_CHECKING:
     from .vehicle import LdsConfig
@@ -294,18 +295,6 @@ def compare(trials: Sequence[Any], config: LdsConfig, replicas: int = 20, seed: 
 # --- re-running the fit ---------------------------------------------------------------------------
 
 
-@contextlib.contextmanager
-def _terrain_cache_off() -> Iterator[None]:
-    key = "GROUNDOPS_TERRAIN_CACHE"
-    old = os.environ.get(key)
-    os.environ[key] = "off"
-    try:
-        yield
-    finally:
-        if old is None:
-            del os.environ[key]
-        else:
-            os.environ[key] = old
 
 
 def collect(size_px: int, n: int, duration_s: float, seeds: Sequence[int],
@@ -324,7 +313,7 @@ def collect(size_px: int, n: int, duration_s: float, seeds: Sequence[int],
     out: list[Any] = []
     per = int(math.ceil(n / (len(seeds) * len(elevations))))
     for s in seeds:
-        with _terrain_cache_off() if not disk_cache else contextlib.nullcontext():
+        with terrain_cache_off() if not disk_cache else contextlib.nullcontext():
             terr = trial_terrain(int(s), True)
         for el in elevations:
             scene = TerrainScene(terr, sun_vector(el), seed=int(s))

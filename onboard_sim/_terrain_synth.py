@@ -69,12 +69,13 @@ mean of the valid posts (optional key).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -461,6 +462,22 @@ def synthesize(seed: int, cfg: SynthConfig = SynthConfig(),
 
 
 # --- cache ---------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def terrain_cache_off() -> Iterator[None]:
+    """No terrain disk cache inside (``GROUNDOPS_TERRAIN_CACHE=off``; campaigns over many seeds
+    would fill the disk at 86 MB a seed), the previous setting restored after."""
+    key = "GROUNDOPS_TERRAIN_CACHE"
+    old = os.environ.get(key)
+    os.environ[key] = "off"
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ[key]
+        else:
+            os.environ[key] = old
 
 
 def cache_dir() -> Path | None:
