@@ -9,30 +9,17 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-from pathlib import Path
 
 import pytest
 
 from tests.conftest import PASSWORD, wait_for
-
-CHROMIUM = Path("/usr/bin/chromium")
-if not CHROMIUM.exists():
-    if os.environ.get("GROUNDOPS_REQUIRE_BROWSER"):
-        raise RuntimeError("CI needs Debian's chromium at /usr/bin/chromium (apt-get install "
-                           "chromium)")
-    pytest.skip("Debian's chromium is not installed (apt-get install chromium)",
-                allow_module_level=True)
+from tests._browser import CHROMIUM, FLAGS, SHOTS, VIEWPORT  # skips without Chromium
 
 from playwright.sync_api import expect, sync_playwright  # noqa: E402
 
 pytestmark = pytest.mark.timeout(300)
 
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-SHOTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "screenshots"
-VIEWPORT = {"width": 1600, "height": 1000}
 LONG = 20_000   # ms: other test suites load the machine at the same time
 CURRENT = re.compile(r"\bcurrent\b")
 

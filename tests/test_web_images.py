@@ -9,31 +9,17 @@ recording (and none before it). Screenshot: ``test-artifacts/images.png``."""
 
 from __future__ import annotations
 
-import os
 import re
 import time
-from pathlib import Path
 
 import pytest
 
 from tests.conftest import PASSWORD, wait_for
-
-CHROMIUM = Path("/usr/bin/chromium")
-if not CHROMIUM.exists():
-    if os.environ.get("GROUNDOPS_REQUIRE_BROWSER"):
-        raise RuntimeError("CI needs Debian's chromium at /usr/bin/chromium (apt-get install "
-                           "chromium)")
-    pytest.skip("Debian's chromium is not installed (apt-get install chromium)",
-                allow_module_level=True)
+from tests._browser import ARTIFACTS, CHROMIUM, FLAGS, VIEWPORT  # skips without Chromium
 
 from playwright.sync_api import expect, sync_playwright  # noqa: E402
 
 pytestmark = pytest.mark.timeout(180)
-
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
-VIEWPORT = {"width": 1600, "height": 1000}
 LONG = 20_000   # ms: other suites load the machine at the same time
 STALE = re.compile(r"\bstale\b")
 
