@@ -50,7 +50,9 @@ def test_predescent_sequence_and_descent_over_http(rehearsal):
         assert cond.post("/api/simctl", json={"op": "reset", "scenario": "descent-orbit",
                                               "seed": 0}).json()["ok"]
         assert cond.post("/api/simctl", json={"op": "speed", "factor": "max"}).json()["ok"]
-        wait_for(lambda: _obt_ns(view) >= perilune_obt_ns - 840e9, 120,
+        # The sim's own clock (the ground's view of it lags while the sim is unthrottled).
+        wait_for(lambda: cond.post("/api/simctl", json={"op": "status"}).json()["state"]
+                 ["obt_ns"] >= perilune_obt_ns - 840e9, 120,
                  "onboard time 14 min before perilune", interval=0.05)
         assert cond.post("/api/simctl", json={"op": "pause"}).json()["ok"]
         # Unthrottled, the sim outruns the ground's ingest; let the ground drain its backlog
