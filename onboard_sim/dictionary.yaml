@@ -384,7 +384,8 @@ enumerations:
   dvs_state: {IDLE: 0, CONFIGURED: 1, ARMED: 2, FWD_SLEW: 3, SETTLE: 4, BURN: 5, REV_SLEW: 6, COMPLETE: 7, ABORTED: 8}
   dv_engine: {MAIN: 0, RCT: 1}
   burn_end_reason: {DV: 0, TIMER: 1, OTHER: 2}
-  divert_reason: {SAFE_SPOT: 0, NO_SPOT: 1, PROPELLANT: 2, TOO_FAR: 3, OTHER: 4}
+  divert_reason: {SAFE_SPOT: 0, NO_SPOT: 1, PROPELLANT: 2, TOO_FAR: 3, OTHER: 4, HOLD_PROPELLANT: 5,
+                  HOLD_TIMEOUT: 6}
   abort_reason: {COMMAND: 0, SUN_LOST: 1, HIGH_RATE: 2, MODE_CHANGE: 3, FAULT: 4, OTHER: 5}
   lds_source: {NONE: 0, MODEL: 1, CAMERAS: 2}
   lds_switch_reason: {NO_FRAMES: 0, OTHER: 1}

@@ -135,6 +135,12 @@ class Spacecraft:
         """
         veh = self.vehicle
         frame = veh.read_sensors(self.fsw_period_ns * 1e-9)
+        # A rehearsal that moves the Sun's elevation at the site (rendered cameras) moves it
+        # for the onboard ephemeris too: the PCOC's photometric slope test depends on it.
+        desc = getattr(self.fsw, "descent", None)
+        if desc is not None:
+            desc.sun_elevation_override_deg = veh.config.lds_cameras.sun_elevation_deg \
+                if veh.lds_cameras is not None else None
         cmd, events = self.fsw.step(frame)
         self._hand_over(cmd)
         return events

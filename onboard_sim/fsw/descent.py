@@ -236,7 +236,13 @@ class DescentConfig:
         divert_decide_m: Without a safe spot from the cameras by this clearance, land where
             the lateral velocity kill left the vehicle, m.
         divert_arrive_m: A divert is complete within this of the spot (and still), m; until
-            then the vehicle hovers 2 m above the vertical-descent start.
+            then the vehicle hovers 2 m above the vertical-descent start (0.5 m: well inside
+            the SSI's 1.5 m margin; 2.0 m let touchdowns land 1.5-2.4 m off the spot).
+        divert_hold_max_s: Longest such hover, s; it also ends when the propellant left
+            would not bring the vehicle down with half the reserve (DIVERT event,
+            HOLD_TIMEOUT / HOLD_PROPELLANT).
+        vertical_lat_speed_max_mps: Lateral speed limit of the aim-point hold in the vertical
+            segment, m/s.
         divert_reserve_kg: Propellant kept after a divert, kg.
         terminal_flow_kg_s: Propellant flow assumed for a divert's cost (hover), kg/s.
         sensor_height_m: SLRF height above the pad plane, m.
@@ -245,6 +251,12 @@ class DescentConfig:
         llrf_positions_B_m, llrf_boresights_B: LLRF mounting (FSW knowledge).
         kf_accel_psd: Terminal KF process noise, (m/s²)²/Hz.
         kf_sigma_m: Terminal KF measurement noise (plane height), m.
+        trn_normal_tau_s: Time constant of the TRN normal's low-pass of the SLRF plane, s.
+        trn_fit_gate_deg: An SLRF plane tilted more than this from the filtered normal is
+            ignored (a beam on a rock), deg.
+        trn_tilt_max_deg: Largest tilt of the TRN normal from the Turn frame's up, deg.
+        pcoc_tilt_max_deg: Largest tilt of the ground plane handed to the PCOC, deg (its
+            image spans tens of metres; the SLRF plane 1.4 m).
         td_accel_mps2: Touchdown: specific force above this ...
         td_persist_cycles: ... for this many cycles, with SLRF clearance below
             ``td_clearance_m``.
@@ -293,7 +305,9 @@ class DescentConfig:
     latkill_hold_s: float = 2.0
     divert_max_m: float = 20.0
     divert_decide_m: float = 40.0
-    divert_arrive_m: float = 2.0
+    divert_arrive_m: float = 0.5
+    divert_hold_max_s: float = 40.0
+    vertical_lat_speed_max_mps: float = 0.2
     divert_reserve_kg: float = 3.0
     terminal_flow_kg_s: float = 0.13
     sensor_height_m: float = 0.70
@@ -306,6 +320,10 @@ class DescentConfig:
                                             (0.0, 0.5, -math.sqrt(3.0) / 2.0))
     kf_accel_psd: float = 0.05
     kf_sigma_m: float = 0.3
+    trn_normal_tau_s: float = 3.0
+    trn_fit_gate_deg: float = 15.0
+    trn_tilt_max_deg: float = 15.0
+    pcoc_tilt_max_deg: float = 3.0
     td_accel_mps2: float = 0.8
     td_persist_cycles: int = 3
     td_clearance_m: float = 0.3
@@ -518,6 +536,18 @@ def _plane_fit(points: Sequence[Vec3]) -> tuple[float, float, float] | None:
     return sz - b * sx - c * sy, b, c
 
 
+def _tilt_clamp(n: Vec3, max_deg: float) -> Vec3:
+    """Unit vector ``n`` with its tilt from (0, 0, 1) limited to ``max_deg``."""
+    h = math.hypot(n[0], n[1])
+    lim = math.tan(math.radians(max_deg)) * n[2] if n[2] > 0.0 else 0.0
+    if h <= lim:
+        return n
+    if max_deg <= 0.0 or h < 1e-12:
+        return (0.0, 0.0, 1.0)
+    s, c = math.sin(math.radians(max_deg)), math.cos(math.radians(max_deg))
+    return (n[0] / h * s, n[1] / h * s, c)
+
+
 class DescentGnc:
     """Everything of the descent segment the flight software does (module docstring).
 
@@ -603,6 +633,7 @@ class DescentGnc:
         self.divert_target_T: tuple[float, float] | None = None
         self.diverting = False
         self.divert_done = False
+        self._hold_since_ns: int | None = None
         self.divert_decided = False
         self.divert_info: dict | None = None
         """Divert decision {divert_m, reason} (event DIVERT; not in the dictionary yet)."""
@@ -614,6 +645,9 @@ class DescentGnc:
         self._air_hist: deque[_AirSample] = deque(maxlen=_AIR_HISTORY)
         """The last cycles' airborne-state samples, for the touchdown report."""
         self._sun_I: Vec3 = (1.0, 0.0, 0.0)
+        self.sun_elevation_override_deg: float | None = None
+        """Sun elevation at the site when a rehearsal overrides it (the rendered cameras'
+        ``sun_elevation_deg``; azimuth kept), deg; None: the onboard ephemeris's."""
         # mass
         self.mass_kg = math.nan
         """Mass for guidance, kg: the accelerometer's nominal-thrust / acceleration ratio while
@@ -1080,16 +1114,12 @@ class DescentGnc:
             # Four SLRFs (paper); three for longer if one has failed (a plane needs three).
             self.slrf_acquired = True
         if self.slrf_acquired and pts:
-            fit = _plane_fit(pts)
-            if fit is not None:
-                a, b, cc = fit
-                # CoM height above the plane along its normal
-                nz = 1.0 / math.sqrt(1.0 + b * b + cc * cc)
-                self.trn_normal_T = (-b * nz, -cc * nz, nz)
-                h_cm = -a * nz
-            else:
-                n_ = self.trn_normal_T or (0.0, 0.0, 1.0)
-                h_cm = -sum(p[2] for p in pts) / len(pts) * n_[2]
+            n_f = self._trn_normal_update(pts)
+            # CoM height above the ground along the TRN normal: the median of the ground
+            # points' depths (a beam on a rock is one of four; a plane through it would tilt)
+            depth = sorted(-(p[0] * n_f[0] + p[1] * n_f[1] + p[2] * n_f[2]) for p in pts)
+            m = len(depth)
+            h_cm = depth[m // 2] if m % 2 else 0.5 * (depth[m // 2 - 1] + depth[m // 2])
             kf.update(h_cm - self._pad_depth(q_est, up_I))
         # cameras: lateral velocity and safe spot
         lds = getattr(frame, "lds", None)
@@ -1116,10 +1146,35 @@ class DescentGnc:
                     if self.spot_T is None:
                         self.spot_T, self._spot_n = s, 1
                     else:
-                        self._spot_n = min(self._spot_n + 1, 20)
+                        self._spot_n = min(self._spot_n + 1, 5)   # tracked: follow it
                         w = 1.0 / self._spot_n
                         self.spot_T = (self.spot_T[0] + w * (s[0] - self.spot_T[0]),
                                        self.spot_T[1] + w * (s[1] - self.spot_T[1]))
+
+    def _trn_normal_update(self, pts: Sequence[Vec3]) -> Vec3:
+        """Low-pass the TRN plane normal with this cycle's SLRF plane (T frame).
+
+        The four ground points are 1.4 m apart: ±0.2 m range noise tilts their plane by
+        degrees and a beam on a rock by tens of degrees (seen: 40-50° over a boulder flank,
+        which put the height 5-35 m low). So a fit counts only within
+        ``trn_fit_gate_deg`` of the filtered normal, enters it with time constant
+        ``trn_normal_tau_s``, and the normal's tilt stays within ``trn_tilt_max_deg``.
+        """
+        cfg = self.config
+        n_f = self.trn_normal_T or (0.0, 0.0, 1.0)
+        fit = _plane_fit(pts)
+        if fit is not None:
+            _, b, cc = fit
+            nz = 1.0 / math.sqrt(1.0 + b * b + cc * cc)
+            n_fit = (-b * nz, -cc * nz, nz)
+            cos_d = n_fit[0] * n_f[0] + n_fit[1] * n_f[1] + n_fit[2] * n_f[2]
+            if cos_d >= math.cos(math.radians(cfg.trn_fit_gate_deg)):
+                al = min(1.0, self.dt / cfg.trn_normal_tau_s)
+                n_f = unit((n_f[0] + al * (n_fit[0] - n_f[0]), n_f[1] + al * (n_fit[1] - n_f[1]),
+                            n_f[2] + al * (n_fit[2] - n_f[2])))
+        n_f = _tilt_clamp(n_f, cfg.trn_tilt_max_deg)
+        self.trn_normal_T = n_f
+        return n_f
 
     def _vision_cycle(self, t_ns: int, q_est: Quat, frames: object, now: float, up_I: Vec3,
                       g_I: Vec3) -> object:
@@ -1140,8 +1195,13 @@ class DescentGnc:
         h_cm = (kf.h + self._pad_depth(q_est, up_I)) if kf.initialised else math.nan
         s_T = self._to_T(self._sun_I, now)
         el = math.degrees(math.asin(max(-1.0, min(1.0, s_T[2] / max(1e-12, norm(s_T))))))
+        if self.sun_elevation_override_deg is not None:
+            el = float(self.sun_elevation_override_deg)
+        # the image spans ~1.2 × the height: its ground plane is the terrain's large-scale
+        # one, not the 1.4 m SLRF plane's local slope (within pcoc_tilt_max_deg of level)
         geom = FrameGeometry(np.array(R_TB), self.cm_B_m, h_cm,
-                             self.trn_normal_T or (0.0, 0.0, 1.0),
+                             _tilt_clamp(self.trn_normal_T or (0.0, 0.0, 1.0),
+                                         cfg.pcoc_tilt_max_deg),
                              bool(self.slrf_acquired and math.isfinite(h_cm)), el)
         if self.latkill_done or (kf.initialised and kf.h < cfg.divert_decide_m + 25.0):
             vis.request_ssi()
@@ -1411,12 +1471,21 @@ class DescentGnc:
         # + 2 m until over the spot and still
         holding = False
         if self.diverting and not self.divert_done and self.divert_target_T is not None:
+            if self.spot_T is not None:
+                # guidance flies to the spot as the cameras track it (relative navigation)
+                self.divert_target_T = self.spot_T
             tgt = self.divert_target_T
-            if math.hypot(tgt[0] - p_T[0], tgt[1] - p_T[1]) < cfg.divert_arrive_m and \
+            miss = math.hypot(tgt[0] - p_T[0], tgt[1] - p_T[1])
+            if miss < cfg.divert_arrive_m and \
                     math.hypot(v_T[0], v_T[1]) < cfg.latkill_done_mps * 1.5:
                 self.divert_done = True
             else:
                 holding = h <= cfg.vertical_start_m + 2.0
+            if holding:
+                self._hold_guard(t_ns, h, miss)
+                holding = not self.divert_done
+        if not holding:
+            self._hold_since_ns = None
         # --- vertical reference
         if holding:
             v_ref = 0.0
@@ -1444,9 +1513,11 @@ class DescentGnc:
                                               or h < cfg.divert_decide_m):
                 self._decide_divert(p_T, h)
             target = self.divert_target_T
+        vmax = None
         if self.phase is DescentPhase.VERTICAL:
-            target = None      # vertical segment: null the lateral velocity, no position chase
-        ax, ay = self._lateral_accel(p_T, v_T, target)
+            # vertical segment: hold the aim point gently (the SSI's margin is 1.5 m)
+            vmax = cfg.vertical_lat_speed_max_mps
+        ax, ay = self._lateral_accel(p_T, v_T, target, vmax)
         if self.phase is DescentPhase.VERTICAL and h < cfg.me_cutoff_m:
             ax = ay = 0.0
         z_T = unit((ax, ay, G_MOON_MPS2))
@@ -1476,21 +1547,21 @@ class DescentGnc:
         allow_me = not (self.phase is DescentPhase.VERTICAL and h <= cfg.me_cutoff_m)
         return self._rct_out(q, thrust, inner_pairs, active, passive, allow_me)
 
-    def _lateral_accel(self, p_T: Vec3, v_T: Vec3, target: tuple[float, float] | None
-                       ) -> tuple[float, float]:
+    def _lateral_accel(self, p_T: Vec3, v_T: Vec3, target: tuple[float, float] | None,
+                       speed_max_mps: float | None = None) -> tuple[float, float]:
         """Horizontal acceleration (Turn frame) towards ``target`` at rest: a velocity loop on
-        a position-loop reference limited to ``lat_speed_max_mps``, the acceleration limited
-        by the tilt."""
+        a position-loop reference limited to ``speed_max_mps`` (default
+        ``lat_speed_max_mps``), the acceleration limited by the tilt."""
         cfg = self.config
         if target is None:
             vh_ref = (0.0, 0.0)
         else:
             k = cfg.lat_pos_gain
+            vmax = cfg.lat_speed_max_mps if speed_max_mps is None else speed_max_mps
             vh_ref = (k * (target[0] - p_T[0]), k * (target[1] - p_T[1]))
             s = math.hypot(*vh_ref)
-            if s > cfg.lat_speed_max_mps:
-                vh_ref = (vh_ref[0] * cfg.lat_speed_max_mps / s,
-                          vh_ref[1] * cfg.lat_speed_max_mps / s)
+            if s > vmax:
+                vh_ref = (vh_ref[0] * vmax / s, vh_ref[1] * vmax / s)
         ax = cfg.lat_vel_gain * (vh_ref[0] - v_T[0])
         ay = cfg.lat_vel_gain * (vh_ref[1] - v_T[1])
         a_max = G_MOON_MPS2 * math.tan(math.radians(cfg.tilt_max_deg))
@@ -1498,6 +1569,23 @@ class DescentGnc:
         if s > a_max:
             ax, ay = ax * a_max / s, ay * a_max / s
         return ax, ay
+
+    def _hold_guard(self, t_ns: int, h: float, miss_m: float) -> None:
+        """End a divert's hover (land where the vehicle is) when the propellant left would no
+        longer bring it down with the reserve, or after ``divert_hold_max_s``."""
+        cfg = self.config
+        if self._hold_since_ns is None:
+            self._hold_since_ns = t_ns
+        need = cfg.terminal_flow_kg_s * (h / 1.5 + 15.0) + 0.5 * cfg.divert_reserve_kg
+        reason = None
+        if self.propellant_kg < need:
+            reason = "HOLD_PROPELLANT"
+        elif t_ns - self._hold_since_ns > cfg.divert_hold_max_s * 1e9:
+            reason = "HOLD_TIMEOUT"
+        if reason is not None:
+            self.divert_done = True
+            self.divert_info = {**(self.divert_info or {}), "abandoned": reason}
+            self.events.append(("DIVERT", {"divert_m": miss_m, "reason": reason}))
 
     def _decide_divert(self, p_T: Vec3, h: float) -> None:
         cfg = self.config

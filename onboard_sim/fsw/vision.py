@@ -48,8 +48,9 @@ the lateral-velocity kill, below ``ssi_altitude_m``), on the image smoothed to ~
 
 * shadow and photometric slope: pixels darker than ``r_dark`` or brighter than ``r_bright``
   times the image median, where r is the lunar-Lambert brightness ratio of a surface tilted by
-  the slope limit (12°) away from / towards the Sun at the current solar elevation (from the
-  onboard ephemeris) — the lander's slope limit seen by the camera;
+  ``slope_test_deg`` (9°, a margin below the lander's 12° limit) away from / towards the Sun
+  at the current solar elevation (from the onboard ephemeris) — the lander's slope limit seen
+  by the camera; a slope across the Sun's azimuth is not seen;
 * morphological gradient (dilate − erode over ~0.2 m) above ``grad_thr`` × median: boulder
   and rim edges;
 * local standard deviation over ~1 m above ``var_thr`` × median: rough patches;
@@ -61,8 +62,10 @@ the lateral-velocity kill, below ``ssi_altitude_m``), on the image smoothed to ~
 
 Tracking: the spot is kept as a ground point relative to the CoM; each frame predicts it with
 the velocity solution, then refines it by normalised cross-correlation of the SSI template
-(rotated and scaled to the new view from the attitude and the heights) within ±12 px. The
-output is the (east, north) vector from the CoM's sub-point to the spot.
+(rotated and scaled to the new view from the attitude and the heights) within ±12 px, the
+peak to sub-pixel by a parabola; the template is re-taken only when the view has grown 1.4×
+(a template re-taken every frame drifts). The output is the (east, north) vector from the
+CoM's sub-point to the spot.
 
 Cameras: LDS 1 is used first; when the active camera delivers no frame for
 ``switch_after_frames`` frame periods, the PCOC switches to the other (event
@@ -95,8 +98,6 @@ from ..cameras import R_B_FROM_C, CameraIntrinsics
 
 FOOTPRINT_RADIUS_M = 1.5
 """Lander footprint radius, m (as :data:`onboard_sim.terrain.FOOTPRINT_RADIUS_M`)."""
-SLOPE_LIMIT_DEG = 12.0
-"""Slope limit the hazard map looks for, deg (as :data:`onboard_sim.terrain.SAFE_SLOPE_MAX_DEG`)."""
 THUMB_SIZE = 32
 """Thumbnail and hazard-map side, cells."""
 
@@ -126,11 +127,19 @@ class VisionConfig:
         search_radius_m: Spiral search radius, m (paper: 20 m divert).
         search_step_m: Spiral search grid, m.
         spot_margin_m: Clearance kept around the footprint (landing precision), m.
+        slope_test_deg: Tilt towards / away from the Sun the photometric slope test flags,
+            deg: 9°, below the lander's 12° limit, so a 12-16° slope is still flagged when its
+            uphill direction is within 41-56° of the Sun's azimuth (a slope across it
+            changes the brightness to second order only).
+        slope_dilate_m: Extra widening of the photometric slope hazards, m (slopes across
+            the Sun's azimuth are invisible to the test).
         grad_thr, var_thr: Morphological-gradient and local-deviation thresholds, robust
             standard deviations (1.4826 MAD) above the frame's median.
         switch_after_frames: Missing frames before switching cameras.
         thumb_period_s: Thumbnail refresh period, s.
         track_search_px: Tracking search half-width, px.
+        track_refresh_scale: The spot's template is re-taken when the view has grown by this
+            since it was taken (else the SSI frame's template, scaled and rotated).
     """
 
     intrinsics: CameraIntrinsics = CameraIntrinsics()
@@ -155,11 +164,14 @@ class VisionConfig:
     search_radius_m: float = 20.0
     search_step_m: float = 0.5
     spot_margin_m: float = 1.5
+    slope_test_deg: float = 9.0
+    slope_dilate_m: float = 0.0
     grad_thr: float = 6.0
     var_thr: float = 6.0
     switch_after_frames: int = 3
     thumb_period_s: float = 2.0
     track_search_px: int = 12
+    track_refresh_scale: float = 1.4
 
 
 @dataclass(frozen=True)
@@ -247,6 +259,21 @@ def _robust_threshold(x: np.ndarray, k: float) -> float:
     sub = x[:: max(1, x.size // 20000)]
     m = float(np.median(sub))
     return m + k * 1.4826 * float(np.median(np.abs(sub - m)))
+
+
+def _peak_offset(res: np.ndarray, i: int, j: int, axis: int) -> float:
+    """Sub-pixel offset of a correlation peak at (row i, col j) along ``axis`` (parabola
+    through the peak and its two neighbours), px; 0 at the border."""
+    n = res.shape[axis]
+    k = i if axis == 0 else j
+    if k <= 0 or k >= n - 1:
+        return 0.0
+    if axis == 0:
+        a, b, c = float(res[i - 1, j]), float(res[i, j]), float(res[i + 1, j])
+    else:
+        a, b, c = float(res[i, j - 1]), float(res[i, j]), float(res[i, j + 1])
+    den = a - 2.0 * b + c
+    return 0.0 if den >= 0.0 else max(-0.5, min(0.5, 0.5 * (a - c) / den))
 
 
 def lunar_lambert(mu0: float, mu: float = 1.0, lw: float = 0.4) -> float:
@@ -416,7 +443,12 @@ class VisionPipeline:
                 and not any(k == "ssi" for _, k, _ in self._pending)):
             res = self.identify_safe_spot(key, geom.sun_elevation_deg)
             self._pending.append((t_ns + int(round(cfg.ssi_latency_s * 1e9)), "ssi", res))
-        self.keys.append(key)
+        if geom.altitude_valid:
+            self.keys.append(key)
+        else:
+            # a frame without a measured height would pair with a later one at the wrong
+            # scale (the height before the SLRFs acquire is the navigation's)
+            self.keys.clear()
         self.proc_ms = 1000.0 * (time.perf_counter() - t0)
         self.proc_ms_log.append(self.proc_ms)
 
@@ -607,9 +639,17 @@ class VisionPipeline:
         med = max(med, 1.0)
         el = max(0.5, sun_elevation_deg)
         f0 = lunar_lambert(math.sin(math.radians(el)))
-        r_bright = lunar_lambert(math.sin(math.radians(min(90.0, el + SLOPE_LIMIT_DEG)))) / f0
-        r_dark = lunar_lambert(math.sin(math.radians(max(0.0, el - SLOPE_LIMIT_DEG)))) / f0
-        hazard = (sm > r_bright * 0.9 * med) | (sm < max(0.25, r_dark * 1.1) * med)
+        tilt = cfg.slope_test_deg
+        r_bright = lunar_lambert(math.sin(math.radians(min(90.0, el + tilt)))) / f0
+        r_dark = lunar_lambert(math.sin(math.radians(max(0.0, el - tilt)))) / f0
+        slope = (sm > r_bright * 0.9 * med) | (sm < max(0.25, r_dark * 1.1) * med)
+        if cfg.slope_dilate_m > 0.0:
+            # a slope seen along the Sun's azimuth continues across it, where the camera
+            # cannot see it (a crater wall): widen the photometric slope hazards
+            kx = int(2 * math.ceil(cfg.slope_dilate_m / gsd) + 1)
+            slope = cv2.dilate(slope.astype(np.uint8), cv2.getStructuringElement(
+                cv2.MORPH_ELLIPSE, (kx, kx))) > 0
+        hazard = slope
         # shadows wider than ~0.8 m (a boulder's or a steep wall's, not a pebble's)
         fine = cv2.GaussianBlur(img, (0, 0), 0.8)
         shadow = (fine < 0.3 * med).astype(np.uint8)
@@ -703,7 +743,7 @@ class VisionPipeline:
         x0 = R0[:, 0]
         x1 = key.R_TC[:, 0]
         y1 = key.R_TC[:, 1]
-        ang = math.degrees(math.atan2(float(x0 @ y1), float(x0 @ x1)))
+        ang = -math.degrees(math.atan2(float(x0 @ y1), float(x0 @ x1)))
         ph, pw = patch.shape
         M = cv2.getRotationMatrix2D(((pw - 1) / 2, (ph - 1) / 2), ang, scale)
         size = int(max(9, min(121, round(ph * scale)))) | 1
@@ -722,12 +762,16 @@ class VisionPipeline:
         _, score, _, loc = cv2.minMaxLoc(res)
         self.track_score = float(score)
         if score > 0.6:
-            du, dv = loc[0] - s, loc[1] - s
+            du = loc[0] - s + _peak_offset(res, loc[1], loc[0], axis=1)
+            dv = loc[1] - s + _peak_offset(res, loc[1], loc[0], axis=0)
             px = np.array([[u + du, v + dv]], dtype=np.float32)
             g = self.ground_points(key, px)[0]
             self._spot_rel, self._spot_t = g[:2].copy(), key.t_ns
-            # refresh the template at the new view so scale and rotation stay small
-            self._set_template(key, g[:2])
+            # A template re-taken every frame walks off the spot (each match's error is kept:
+            # seen, 2.7 m in 25 s); keep the SSI's and re-take it only when the view has
+            # grown by ``track_refresh_scale``.
+            if scale > self.config.track_refresh_scale:
+                self._set_template(key, g[:2])
         else:
             self._spot_rel, self._spot_t = rel, key.t_ns
 
