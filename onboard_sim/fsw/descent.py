@@ -244,6 +244,10 @@ class DescentConfig:
         vertical_lat_speed_max_mps: Lateral speed limit of the aim-point hold in the vertical
             segment, m/s.
         divert_reserve_kg: Propellant kept after a divert, kg.
+        lds_gate_mps: A camera velocity solution further than this from the navigation's is
+            refused, m/s ...
+        lds_gate_after: ... once this many have been taken ...
+        lds_gate_run: ... unless this many in a row were refused (the navigation is wrong).
         terminal_flow_kg_s: Propellant flow assumed for a divert's cost (hover), kg/s.
         sensor_height_m: SLRF height above the pad plane, m.
         slrf_positions_B_m, slrf_boresights_B: SLRF mounting (FSW knowledge).
@@ -309,6 +313,9 @@ class DescentConfig:
     divert_hold_max_s: float = 40.0
     vertical_lat_speed_max_mps: float = 0.2
     divert_reserve_kg: float = 3.0
+    lds_gate_mps: float = 0.25
+    lds_gate_after: int = 10
+    lds_gate_run: int = 5
     terminal_flow_kg_s: float = 0.13
     sensor_height_m: float = 0.70
     slrf_positions_B_m: tuple[Vec3, ...] = (
@@ -634,6 +641,10 @@ class DescentGnc:
         self.diverting = False
         self.divert_done = False
         self._hold_since_ns: int | None = None
+        self._lds_taken = 0
+        self._lds_gated_run = 0
+        self.lds_gated = 0
+        """Camera velocity solutions refused by the IMU gate (count)."""
         self.divert_decided = False
         self.divert_info: dict | None = None
         """Divert decision {divert_m, reason} (event DIVERT; not in the dictionary yet)."""
@@ -1137,6 +1148,18 @@ class DescentGnc:
                 self._lds_stamp = stamp
                 ve, vn = lds.v_lateral_en_mps
                 k = 0.5
+                innov = math.hypot(ve - v_T[0], vn - v_T[1])
+                # Between solutions (0.2 s) the IMU keeps the velocity to mm/s: once the first
+                # solutions have removed the initial error, one far from it is an outlier;
+                # a run of them means the navigation is wrong and they are taken.
+                if (self._lds_taken >= cfg.lds_gate_after and innov > cfg.lds_gate_mps
+                        and self._lds_gated_run < cfg.lds_gate_run):
+                    self._lds_gated_run += 1
+                    self.lds_gated += 1
+                    k = 0.0
+                else:
+                    self._lds_gated_run = 0
+                    self._lds_taken += 1
                 dv_T = (k * (ve - v_T[0]), k * (vn - v_T[1]), 0.0)
                 dv_I = self._from_T(dv_T, now)
                 nav.v = (nav.v[0] + dv_I[0], nav.v[1] + dv_I[1], nav.v[2] + dv_I[2])
