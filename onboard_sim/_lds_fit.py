@@ -295,8 +295,6 @@ def compare(trials: Sequence[Any], config: LdsConfig, replicas: int = 20, seed: 
 # --- re-running the fit ---------------------------------------------------------------------------
 
 
-
-
 def collect(size_px: int, n: int, duration_s: float, seeds: Sequence[int],
             elevations: Sequence[float] = (6.0, 10.0, 15.0, 20.0), rng_seed: int = 1,
             altitudes: tuple[float, float] = (10.0, 120.0), disk_cache: bool = False

@@ -12,7 +12,7 @@
 import {
   $, h, isNum, nsToMs, fmtUtc, fmtUtcMs, fmtDoy, fmtDuration, fmtNumber, fmtValue, fmtArgs,
   INT_TYPE, FLOAT_TYPE, bus, on, emit, session, ApiError, api, model, byCommandTime, handleMessage,
-  stream, benchDrawn,
+  stream, benchDrawn, frameOnce,
 } from './core.js';
 import { overviewView } from './overview.js';
 import { plotsView, decimate } from './plots.js';
@@ -483,7 +483,6 @@ const SEV_RANK = { info: 0, low: 1, medium: 2, high: 3 };
 const eventsView = {
   filter: { terms: [], minSev: 0, source: '' },
   pending: [],          // events added since the last frame, newest last
-  framePending: false,
 
   init() {
     on('events:reset', (list) => {
@@ -500,13 +499,7 @@ const eventsView = {
     this.readFilter();
   },
 
-  schedule() {
-    if (this.framePending) return;
-    this.framePending = true;
-    const run = () => { if (this.framePending) { this.framePending = false; this.flush(); } };
-    requestAnimationFrame(run);
-    setTimeout(run, 250);
-  },
+  schedule() { frameOnce('events', () => this.flush()); },
 
   flush() {
     if (!this.pending.length) return;
@@ -589,7 +582,6 @@ const SHELVE_MINUTES = [5, 15, 60, 240];
 
 const alarmsView = {
   pending: new Set(),
-  framePending: false,
 
   init() {
     on('alarms:changed', () => this.schedule());
@@ -597,13 +589,7 @@ const alarmsView = {
     setInterval(() => { if ([...model.alarms.values()].some((a) => a.shelved)) this.schedule(); }, 1000);
   },
 
-  schedule() {
-    if (this.framePending) return;
-    this.framePending = true;
-    const run = () => { if (this.framePending) { this.framePending = false; this.render(); } };
-    requestAnimationFrame(run);
-    setTimeout(run, 250);
-  },
+  schedule() { frameOnce('alarms', () => this.render()); },
 
   /** The shelve fields of every alarm (the stream's alarm messages do not carry them). */
   async loadShelves() {

@@ -649,9 +649,24 @@ function benchDrawn(packets) {
   }
 }
 
+const framePending = new Set();
+
+/**
+ * Run `fn` once on the next animation frame (or within 250 ms when the tab is hidden and
+ * frames stop), however often this is called with the same `key` before then: a burst of
+ * updates is drawn once.
+ */
+function frameOnce(key, fn) {
+  if (framePending.has(key)) return;
+  framePending.add(key);
+  const run = () => { if (framePending.delete(key)) fn(); };
+  requestAnimationFrame(run);
+  setTimeout(run, 250);
+}
+
 export {
   $, h, pad, isNum, nsToMs, fmtUtc, fmtUtcMs, fmtDoy, fmtDuration, fmtNumber, fmtValue, fmtArgs,
   INT_TYPE, FLOAT_TYPE, bus, on, emit, session, ApiError, detailMessage, api, model, eventTime,
-  progress, byCommandTime, handleMessage, applySnapshot, stream, benchDrawn,
+  progress, byCommandTime, handleMessage, applySnapshot, stream, benchDrawn, frameOnce,
   STALE_DEFAULT_MS,
 };

@@ -23,7 +23,7 @@
  * overlay is on. The spot ring is stroked afterwards in a colour no grey or red tint can take.
  */
 
-import { $, h, fmtNumber, fmtUtc, fmtUtcMs, isNum, model, on } from './core.js';
+import { $, h, fmtNumber, fmtUtc, fmtUtcMs, frameOnce, isNum, model, on } from './core.js';
 
 /** Thumbnail side, cells. */
 export const THUMB = 32;
@@ -121,7 +121,6 @@ function niceLength(maxM) {
 
 export const imagesView = {
   drawnKey: null,
-  pending: false,
   rows: new Map(),   // caption id → <td>
 
   init() {
@@ -142,14 +141,7 @@ export const imagesView = {
     this.render();
   },
 
-  schedule() {
-    if (this.pending) return;
-    this.pending = true;
-    // rAF when the page is visible; the timer covers a background tab (no frames there).
-    const run = () => { if (this.pending) { this.pending = false; this.render(); } };
-    requestAnimationFrame(run);
-    setTimeout(run, 250);
-  },
+  schedule() { frameOnce('images', () => this.render()); },
 
   /** The latest thumbnail from the model, or null when there is none. */
   thumbnail() {

@@ -7,7 +7,9 @@
  * the dictionary enumeration `descent_phase` (GET /api/console/meta).
  */
 
-import { $, h, api, emit, fmtNumber, fmtUtc, fmtValue, isNum, model, on, session } from './core.js';
+import {
+  $, h, api, emit, fmtNumber, fmtUtc, fmtValue, isNum, model, on, session, frameOnce,
+} from './core.js';
 
 const SVG = 'http://www.w3.org/2000/svg';
 const svg = (tag, attrs = {}, ...children) => {
@@ -50,7 +52,6 @@ export const overviewView = {
   tiles: new Map(),      // id → {def, el, value, sub}
   byParam: new Map(),    // parameter → [tile ids]
   dirty: new Set(),
-  framePending: false,
   graphNodes: new Map(), // mode → <g>
   graphEdges: [],        // [{from, to, kind, el}]
   phaseItems: new Map(),
@@ -77,13 +78,7 @@ export const overviewView = {
     this.renderAuthority();
   },
 
-  schedule() {
-    if (this.framePending) return;
-    this.framePending = true;
-    const run = () => { if (this.framePending) { this.framePending = false; this.flush(); } };
-    requestAnimationFrame(run);
-    setTimeout(run, 250);
-  },
+  schedule() { frameOnce('overview', () => this.flush()); },
 
   // -- key parameters --------------------------------------------------------------------------
   buildTiles() {

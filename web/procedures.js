@@ -7,7 +7,7 @@
  * (≤ 10 per second per run); the view follows the newest run unless the user picks another.
  */
 
-import { $, h, api, fmtUtc, fmtValue, model, on, session } from './core.js';
+import { $, h, api, fmtUtc, fmtValue, frameOnce, model, on, session } from './core.js';
 
 const ACTIVE = new Set(['loaded', 'running', 'waiting', 'paused', 'failed']);
 const ENDED = new Set(['completed', 'aborted']);
@@ -21,7 +21,6 @@ export const proceduresView = {
   lines: [],
   asrunTimer: null,
   asrunFor: null,
-  framePending: false,
 
   init() {
     $('#proc-reload').addEventListener('click', () => this.loadLibrary());
@@ -184,13 +183,7 @@ export const proceduresView = {
     this.scheduleRender();
   },
 
-  scheduleRender() {
-    if (this.framePending) return;
-    this.framePending = true;
-    const go = () => { if (this.framePending) { this.framePending = false; this.renderRun(); } };
-    requestAnimationFrame(go);
-    setTimeout(go, 250);
-  },
+  scheduleRender() { frameOnce('procedures:run', () => this.renderRun()); },
 
   runListPending: false,
   scheduleRunList() {
