@@ -600,11 +600,10 @@ class VisionPipeline:
                 med = np.median(disp2, axis=0)
                 close = np.sum((disp2 - med) ** 2, axis=1) < (2.0 * gsd) ** 2
                 d1 = disp2[close].mean(axis=0) if close.any() else d0
-                # The refinement is a sub-pixel correction of the RANSAC solution, confirmed
-                # by most of its inliers; else it tracked something else (seen: 13 of 250
-                # points, 1 m/s off, over a 28° crater wall) and the RANSAC solution stands.
-                if (close.sum() >= max(cfg.min_inliers, 0.5 * best_n)
-                        and np.hypot(*(d1 - d0)) <= thr):
+                # The refinement is a sub-pixel correction of the RANSAC solution; one that
+                # moves it by more than the inlier radius tracked something else (seen: 13 of
+                # 200 points, 1 m/s off, over a 28° crater wall) and RANSAC's stands.
+                if close.sum() >= cfg.min_inliers and np.hypot(*(d1 - d0)) <= thr:
                     self.inliers = int(close.sum())
                     return d1
         self.inliers = best_n
