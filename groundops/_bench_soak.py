@@ -18,7 +18,8 @@ Figures (one JSON object per line): packets sent, received by the ground (its pe
 accounting, ``GET /api/link``), lost (sent − received, and the ground's own gap count), archived
 (raw TM messages counted in the MCAP file after the server closed it, with sequence continuity
 checked), how far the ground's count fell behind the publisher's schedule (``ingest_lag_max``),
-RSS growth from the end of the warm-up to the end of the flow, API latency p50/p99/max overall,
+RSS growth from the end of the warm-up to the end of the flow, the server's CPU time per packet
+by thread (``server_cpu_per_packet``), API latency p50/p99/max overall,
 per minute window and per path (requests while TM flows), and WebSocket messages received (with
 their latency from ground reception and what the server dropped for them).
 
@@ -403,6 +404,40 @@ class RssSampler(threading.Thread):
         return next((mb for ts, mb in self.samples if ts >= t), self.samples[-1][1])
 
 
+#: OS thread names (``/proc/PID/task/TID/comm``) of the server's own threads, named by
+#: groundops._osthread; zenoh's Rust threads carry these prefixes.
+_NAMED_THREADS = ("ground-ingest", "ground-tm-pump", "ground-timeouts", "archive-writer")
+_ZENOH_PREFIXES = ("rx-", "tx-", "net-", "acc-", "app-", "zenoh")
+
+
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU time (user + system) of process ``pid`` so far by thread group [s].
+
+    Groups: ``event_loop`` (the main thread: uvicorn's event loop, WebSocket frames, HTTP),
+    the named ground threads (:data:`_NAMED_THREADS`), ``zenoh`` (its Rust threads: they run
+    without the GIL) and ``other_python`` (the 3D view's threads, thread-pool workers).
+    """
+    import psutil
+
+    out: dict[str, float] = {}
+    with contextlib.suppress(psutil.Error):
+        for t in psutil.Process(pid).threads():
+            try:
+                comm = Path(f"/proc/{pid}/task/{t.id}/comm").read_text().strip()
+            except OSError:
+                continue    # the thread ended meanwhile
+            if t.id == pid:
+                group = "event_loop"
+            elif comm in _NAMED_THREADS:
+                group = comm
+            elif comm.startswith(_ZENOH_PREFIXES):
+                group = "zenoh"
+            else:
+                group = "other_python"
+            out[group] = out.get(group, 0.0) + t.user_time + t.system_time
+    return out
+
+
 # -- the archive ---------------------------------------------------------------------------------
 def count_archive(directory: Path, start_ns: int | None = None) -> dict[str, int]:
     """Raw TM packets in the session files of ``directory``, and breaks in their sequence count.
@@ -538,6 +573,7 @@ def run_soak(seconds: float, rate: float, *, event_every: int = 200, warmup_s: f
         poller = Poller(server.base_url, server.token, poll_hz)
         link0 = server.get("/api/link")
         rss.start()
+        cpu0 = thread_cpu_s(server.pid)
         poller.start()
         flow_start = time.monotonic()
         flow_start_ns = time.time_ns()
@@ -565,6 +601,7 @@ def run_soak(seconds: float, rate: float, *, event_every: int = 200, warmup_s: f
             if link["tm_packets"] != last_n:
                 last_progress, last_n = time.monotonic(), link["tm_packets"]
         drain_s = time.monotonic() - t_drain
+        cpu1 = thread_cpu_s(server.pid)   # flow and drain: every packet of the run is in
         # Slow readers catch up now. The newest packet is never dropped from a stream, so a
         # reading client has caught up when it has that one, when its stream was closed, or when
         # nothing but heartbeats came for 2 s.
@@ -618,7 +655,9 @@ def run_soak(seconds: float, rate: float, *, event_every: int = 200, warmup_s: f
             ingest_lag_s=[(t - first, (min(publisher["sent"], rate * (t - first))
                                        - (n - link0["tm_packets"])) / rate)
                           for t, n in poller.link_samples if first <= t <= flow_end],
-            extra={"flow_wall_s": flow_end - flow_start, "phases_s": {
+            extra={"flow_wall_s": flow_end - flow_start,
+                   "server_cpu_s": {k: v - cpu0.get(k, 0.0) for k, v in cpu1.items()},
+                   "phases_s": {
                 "server_start": round(t_server - t_begin, 2),
                 "until_flow": round(flow_start - t_server, 2),
                 "flow": round(flow_end - flow_start, 2),
@@ -680,6 +719,16 @@ def soak_figures(r: SoakResult) -> Iterator[dict[str, Any]]:
     yield _figure("soak", "server_rss_growth", round(r.rss_end_mb - r.rss_warm_mb, 1), "MB",
                   rss_after_warmup_mb=round(r.rss_warm_mb, 1), rss_end_mb=round(r.rss_end_mb, 1),
                   rss_peak_mb=round(peak, 1) if peak else None, warmup_s=r.warmup_s, **ctx)
+    cpu = r.extra.get("server_cpu_s") or {}
+    if cpu and r.received:
+        gil = sum(v for k, v in cpu.items() if k != "zenoh")
+        yield _figure("soak", "server_cpu_per_packet", round(gil / r.received * 1e6, 1),
+                      "us/packet", by_thread_us={k: round(v / r.received * 1e6, 1) for k, v in
+                                                 sorted(cpu.items(), key=lambda kv: -kv[1])},
+                      zenoh_us=round(cpu.get("zenoh", 0.0) / r.received * 1e6, 1),
+                      note_cpu="CPU time of the server's Python threads (they share the GIL) "
+                      "from flow start to drained, per packet received; zenoh's Rust threads "
+                      "apart; HTTP polling and the WebSocket client's frames included", **ctx)
     yield from _latency_figures(r.requests, r.extra["flow_wall_s"], **ctx)
     for name, c in r.clients.items():
         lat = list(c.tm_latency_ms)

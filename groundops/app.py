@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import json
 import logging
 import threading
@@ -44,8 +45,38 @@ CLIENT_QUEUE = 2000
 HEARTBEAT_S = 1.0
 STREAM_BATCH = 256
 """Most messages in one ``batch`` frame of the live stream."""
+FANOUT_PERIOD_S = 0.01
+"""Shortest time between two hand-overs of live messages to the event loop [s]. A message
+after a quiet spell goes at once; under a flood (2,000 TM packets/s) they go in batches of about
+20, so the ingest thread wakes the loop (a syscall and a GIL hand-over) 100 times a second at
+most instead of once per packet."""
+VIEW_FEED_PERIOD_S = 0.025
+"""The 3D view is fed at most one message per housekeeping packet kind in this time [s] (40 Hz,
+twice its 20 Hz frame rate); the newest message of a window is handed over at its end, so the
+view still always shows the latest telemetry. ORBIT (its flown track) is never thinned."""
+_VIEW_UNTHINNED = frozenset({"ORBIT"})
 # Live messages are trees the ground builds: no circular check (a third of the encoding time).
 _STREAM_JSON = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False, check_circular=False)
+
+
+_HEAP_FROZEN = False
+
+
+def _freeze_startup_heap() -> None:
+    """Move everything alive after start-up out of the cyclic GC's sight (``gc.freeze``).
+
+    The server's start-up heap (FastAPI, pydantic, numpy, the 3D view's scene, the dictionary:
+    some 10^5 objects) never becomes garbage, yet every full collection walked all of it: a
+    pause of tens of milliseconds with the GIL held, which every request and the ingest thread
+    waited for. Frozen, a full collection walks only what was allocated since. Once per
+    process (a test process creating many apps would otherwise pin each one's cycles).
+    """
+    global _HEAP_FROZEN
+    if _HEAP_FROZEN:
+        return
+    _HEAP_FROZEN = True
+    gc.collect()
+    gc.freeze()
 
 
 def web_dir() -> Path:
@@ -123,13 +154,17 @@ class Hub:
     """Fan-out of live messages from the ingest thread to WebSocket clients.
 
     Messages are handed over in batches: one ``call_soon_threadsafe`` (a syscall that also gives
-    up the GIL) per batch, not per message, and each message is serialised once for all clients.
+    up the GIL) per batch, at most one batch per :data:`FANOUT_PERIOD_S`, and each message is
+    serialised once for all clients (a housekeeping message arrives serialised:
+    :class:`~groundops._tm_json.TmMessage`).
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
         self.loop = loop
         self.clients: set[_Client] = set()
         self._pending: list[dict[str, Any]] = []
+        self._scheduled = False          # a hand-over to the loop is on its way
+        self._last_fanout = -1e9         # loop.time() of the last fan-out
         self._lock = threading.Lock()
 
     def publish_threadsafe(self, msg: dict[str, Any]) -> None:
@@ -138,26 +173,137 @@ class Hub:
             return  # truth is for the 3D view and the archive, not the console
         with self._lock:
             self._pending.append(msg)
-            if len(self._pending) > 1:
-                return   # a flush is already scheduled and will take this one too
-        self.loop.call_soon_threadsafe(self._fanout)
+            if self._scheduled:
+                return   # a fan-out is already on its way and will take this one too
+            self._scheduled = True
+        try:
+            self.loop.call_soon_threadsafe(self._schedule)
+        except RuntimeError:   # the loop is closed (server shutdown): nobody to stream to
+            pass
+
+    def _schedule(self) -> None:
+        delay = self._last_fanout + FANOUT_PERIOD_S - self.loop.time()
+        if delay > 0:
+            self.loop.call_later(delay, self._fanout)
+        else:
+            self._fanout()
 
     def _fanout(self) -> None:
+        self._last_fanout = self.loop.time()
         with self._lock:
             batch, self._pending = self._pending, []
+            self._scheduled = False
         if not self.clients:
             return
         for msg in batch:
-            try:
-                text = _STREAM_JSON.encode(msg)
-            except (TypeError, ValueError, RecursionError):
-                log.exception("live message of type %r is not JSON; not streamed",
-                              msg.get("type"))
-                continue
+            text = getattr(msg, "stream_text", None)
+            if text is None:
+                try:
+                    text = _STREAM_JSON.encode(msg)
+                except (TypeError, ValueError, RecursionError):
+                    log.exception("live message of type %r is not JSON; not streamed",
+                                  msg.get("type"))
+                    continue
             packet = str(msg.get("packet")) if msg.get("type") == "tm" else None
             for c in self.clients:
                 if not c.overflow:
                     c.offer(packet, text)
+
+
+class _ViewFeed:
+    """Feeds a ground listener (the 3D view's) housekeeping at most once per packet kind per
+    :data:`VIEW_FEED_PERIOD_S`; every other message at once.
+
+    Called on the ingest thread; a message held back is the newest of its kind and reaches the
+    listener from the event loop at the end of its window. The view draws 20 frames a second
+    and keeps only the newest input, so at 2,000 packets/s this saves the ingest thread a view
+    update (and the view's pusher a wake-up) for nearly every packet.
+    """
+
+    def __init__(self, listener: Any, loop: asyncio.AbstractEventLoop,
+                 period_s: float = VIEW_FEED_PERIOD_S) -> None:
+        self._listener, self._loop, self._period = listener, loop, period_s
+        self._lock = threading.Lock()
+        self._next_ok: dict[str, float] = {}     # packet -> monotonic time it may go again
+        self._held: dict[str, dict[str, Any]] = {}
+        self._flush_due = False
+
+    def __call__(self, msg: dict[str, Any]) -> None:
+        packet = msg.get("packet") if msg.get("type") == "tm" else None
+        if isinstance(packet, str) and packet not in _VIEW_UNTHINNED:
+            now = time.monotonic()
+            with self._lock:
+                due = self._next_ok.get(packet, 0.0)
+                if now < due:
+                    self._held[packet] = msg
+                    if self._flush_due:
+                        return
+                    self._flush_due = True
+                else:
+                    self._next_ok[packet] = now + self._period
+                    self._held.pop(packet, None)
+                    due = None
+            if due is not None:
+                try:
+                    self._loop.call_soon_threadsafe(self._loop.call_later, due - now,
+                                                    self._flush)
+                except RuntimeError:   # loop closed at shutdown
+                    pass
+                return
+        self._listener(msg)
+
+    def _flush(self) -> None:
+        """Event loop: hand over the held messages whose window is over; re-arm for the rest."""
+        now = time.monotonic()
+        with self._lock:
+            ready = [m for p, m in self._held.items() if now >= self._next_ok.get(p, 0.0)]
+            for m in ready:
+                p = m["packet"]
+                del self._held[p]
+                self._next_ok[p] = now + self._period
+            later = min((self._next_ok[p] for p in self._held), default=None)
+            self._flush_due = later is not None
+        for m in ready:
+            try:
+                self._listener(m)
+            except Exception:  # noqa: BLE001 - as GroundSegment._emit: never break the loop
+                log.exception("3D view listener failed")
+        if later is not None:
+            self._loop.call_later(max(0.0, later - now), self._flush)
+
+
+class _AuditMutations:
+    """ASGI middleware: who did what, when, from where, for every request that can change
+    something (not GET, HEAD, OPTIONS), recorded as the response starts (before the client can
+    see it, so a read of the audit trail right after a request finds it).
+
+    Plain ASGI rather than ``@app.middleware("http")``: Starlette's BaseHTTPMiddleware wraps
+    every request, GETs included, in a task and a memory stream, which was about a third of the
+    server's CPU time for a simple GET under load.
+    """
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+
+    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+        if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS"):
+            await self.app(scope, receive, send)
+            return
+
+        async def send_audited(message: dict[str, Any]) -> None:
+            if message["type"] == "http.response.start":
+                g = getattr(scope["app"].state, "ground", None)
+                if g is not None:
+                    request = Request(scope)
+                    state = scope.get("state", {})
+                    user = state.get("user")
+                    g.audit.record(user=user.name if user is not None else None,
+                                   client=request.client.host if request.client else None,
+                                   method=request.method, path=request.url.path,
+                                   status=message["status"], **state.get("audit", {}))
+            await send(message)
+
+        await self.app(scope, receive, send_audited)
 
 
 class CommandRequest(BaseModel):
@@ -211,11 +357,12 @@ def create_app(config: ServerConfig) -> FastAPI:
         if config.view is not None:
             from .view3d import view_listener
 
-            ground.add_listener(view_listener(config.view))
+            ground.add_listener(_ViewFeed(view_listener(config.view), hub.loop))
         await run_in_threadpool(ground.start)
         app.state.ground, app.state.hub = ground, hub
         app.state.procedures = ProcedureManager(ground, config.procedures_dir,
                                                 hub.publish_threadsafe)
+        _freeze_startup_heap()
         try:
             yield
         finally:
@@ -236,20 +383,7 @@ def create_app(config: ServerConfig) -> FastAPI:
     def ground_of(request: Request) -> GroundSegment:
         return request.app.state.ground
 
-    @app.middleware("http")
-    async def audit_mutations(request: Request, call_next: Any) -> Any:
-        # Who did what, when, from where: every request that can change something.
-        response = await call_next(request)
-        if request.method not in ("GET", "HEAD", "OPTIONS"):
-            g = getattr(request.app.state, "ground", None)
-            if g is not None:
-                user = request.scope.get("state", {}).get("user")
-                detail = request.scope.get("state", {}).get("audit", {})
-                g.audit.record(user=user.name if user is not None else None,
-                               client=request.client.host if request.client else None,
-                               method=request.method, path=request.url.path,
-                               status=response.status_code, **detail)
-        return response
+    app.add_middleware(_AuditMutations)
 
     @app.get("/api/audit", tags=["session"])
     def audit(request: Request, user: str | None = None, path_prefix: str | None = None,
@@ -570,8 +704,10 @@ def create_app(config: ServerConfig) -> FastAPI:
             while not client.overflow:
                 if not client.queue:
                     client.ready.clear()
+                    # asyncio.timeout, not wait_for: no Task per wait (one wait per fan-out).
                     with contextlib.suppress(TimeoutError):
-                        await asyncio.wait_for(client.ready.wait(), HEARTBEAT_S)
+                        async with asyncio.timeout(HEARTBEAT_S):
+                            await client.ready.wait()
                 # Heartbeats also while busy, so a decimated client learns of it ('dropped').
                 if not client.queue or time.monotonic() - last_beat >= HEARTBEAT_S:
                     last_beat = time.monotonic()

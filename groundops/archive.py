@@ -59,7 +59,6 @@ import logging
 import math
 import os
 import platform
-import queue
 import re
 import struct
 import sys
@@ -88,12 +87,15 @@ from mcap.records import (
     ChunkIndex,
     Footer,
     Header,
+    MessageIndex,
     Metadata,
     Schema,
     Statistics,
 )
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType, Writer
+
+from ._osthread import name_this_thread
 
 try:  # advisory file locks tell a live file from a dead one; absent on Windows
     import fcntl
@@ -503,6 +505,63 @@ def _end_chunk_and_flush(writer: Writer, stream: IO[bytes]) -> None:
     stream.flush()
 
 
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, times
+
+
+class _FastMessageWriter(Writer):
+    """mcap's :class:`~mcap.writer.Writer` with a cheaper ``add_message`` (the writer thread's
+    per-message cost: two messages per housekeeping packet, 4,000 a second under load).
+
+    mcap builds a ``Message`` object and writes its fields one ``struct.pack`` and one buffer
+    write at a time; this writes the same record with one ``pack``, and keeps the same
+    statistics, chunk message index and chunk-size check, so the file is byte-identical (a test
+    compares whole files). It reaches into the writer's private state (name-mangled attributes,
+    mcap 1.6); when that is not there it is mcap's own ``add_message``.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        cb = getattr(self, "_Writer__chunk_builder", None)
+        self._fast = (cb is not None and hasattr(self, "_Writer__statistics")
+                      and hasattr(self, "_Writer__chunk_size")
+                      and callable(getattr(self, "_Writer__finalize_chunk", None))
+                      and hasattr(cb, "message_indices") and hasattr(cb, "record_writer")
+                      and isinstance(getattr(cb.record_writer, "_buffer", None), BytesIO))
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        """As ``Writer.add_message`` (same bytes, same summary)."""
+        if not self._fast:
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        st = self._Writer__statistics  # type: ignore[attr-defined]
+        if st.message_count == 0:
+            st.message_start_time = log_time
+        else:
+            st.message_start_time = min(log_time, st.message_start_time)
+        st.message_end_time = max(log_time, st.message_end_time)
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        cb = self._Writer__chunk_builder  # type: ignore[attr-defined]
+        if cb.num_messages == 0:
+            cb.message_start_time = log_time
+        else:
+            cb.message_start_time = min(cb.message_start_time, log_time)
+        cb.message_end_time = max(cb.message_end_time, log_time)
+        index = cb.message_indices.get(channel_id)
+        if not index:
+            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
+                                                                  records=[])
+        buf = cb.record_writer._buffer
+        index.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(_MESSAGE_RECORD.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence,
+                                       log_time, publish_time))
+        buf.write(data)
+        if buf.tell() > self._Writer__chunk_size:  # type: ignore[attr-defined]
+            self._Writer__finalize_chunk()  # type: ignore[attr-defined]
+
+
 def _json_default(obj: Any) -> Any:
     # numpy scalars and arrays (and anything else with .tolist()) become plain JSON values.
     tolist = getattr(obj, "tolist", None)
@@ -556,6 +615,59 @@ def _check_time(t_ns: int, what: str) -> int:
 
 
 _STOP = object()
+
+
+#: While messages flow, the writer thread collects them this often [s] instead of waking for
+#: each one: a wake-up per message costs the producing thread (often the TM ingest thread) a
+#: futex call and a GIL hand-over, several times the cost of queueing the message.
+_BATCH_PERIOD_S = 0.02
+
+
+class _Mailbox:
+    """Producers -> writer thread hand-over (FIFO) that wakes the writer only when it is idle.
+
+    A busy writer polls every :data:`_BATCH_PERIOD_S`; an idle one (nothing to write, nothing
+    unflushed) sleeps until the next :meth:`put`. ``urgent`` puts (flush, stop) always wake it.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._items: list[Any] = []
+        self._wake = threading.Event()
+        self._idle = False
+
+    def put(self, item: Any, *, urgent: bool = False) -> None:
+        with self._lock:
+            self._items.append(item)
+            wake = urgent or self._idle
+            self._idle = False
+        if wake:
+            self._wake.set()
+
+    def put_back(self, items: list[Any]) -> None:
+        """Return ``items`` to the front (they were taken but not handled)."""
+        if items:
+            with self._lock:
+                self._items[:0] = items
+
+    def take(self) -> list[Any]:
+        """Everything queued, oldest first (may be empty)."""
+        with self._lock:
+            items, self._items = self._items, []
+        return items
+
+    def wait(self, timeout: float | None) -> None:
+        """Writer: wait up to ``timeout`` [s]; None waits until the next put (idle)."""
+        if timeout is None:
+            with self._lock:
+                if self._items:
+                    return
+                self._idle = True
+        self._wake.wait(timeout)
+        self._wake.clear()
+
+    def qsize(self) -> int:
+        return len(self._items)
 
 
 @dataclass(slots=True)
@@ -622,7 +734,7 @@ class ArchiveWriter:
         self._start_ns = time.time_ns()
         self.path, self._file = self._create_file(directory, started, session_name)
         self._lock_file()
-        self._mcap = Writer(
+        self._mcap = _FastMessageWriter(
             self._file,
             chunk_size=self._chunk_size,
             compression=CompressionType.ZSTD,
@@ -642,7 +754,7 @@ class ArchiveWriter:
         # Header and session metadata reach the OS at once, so even an empty session is a valid
         # (recoverable) MCAP prefix.
         _end_chunk_and_flush(self._mcap, self._file)
-        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._queue = _Mailbox()
         self._count_lock = threading.Lock()  # producers on many threads: += is not atomic
         self._n_enqueued = 0
         self._n_dropped = 0
@@ -753,6 +865,31 @@ class ArchiveWriter:
         data = _dumps_json(obj)
         self._enqueue((str(topic), MessageEncoding.JSON, schema_name, schema, data, lt, pt))
 
+    def write_json_encoded(
+        self,
+        topic: str,
+        data: bytes,
+        log_time_ns: int,
+        *,
+        schema_name: str,
+        schema: dict[str, Any] | None = None,
+        publish_time_ns: int | None = None,
+    ) -> None:
+        """Queue one JSON message that the caller has already encoded. Thread-safe, non-blocking.
+
+        For a hot path that builds the text anyway (the ingest thread's housekeeping records);
+        otherwise use :meth:`write_json`.
+
+        Args:
+            topic, log_time_ns, schema_name, schema, publish_time_ns: As :meth:`write_json`.
+            data: UTF-8 bytes of one strict-JSON object (no NaN), stored unchanged.
+        """
+        if not schema_name:
+            raise ValueError("schema_name is required for JSON channels (e.g. 'groundops.Event')")
+        lt = _check_time(log_time_ns, "log_time_ns")
+        pt = lt if publish_time_ns is None else _check_time(publish_time_ns, "publish_time_ns")
+        self._enqueue((str(topic), MessageEncoding.JSON, schema_name, schema, bytes(data), lt, pt))
+
     def write_raw(
         self,
         topic: str,
@@ -788,7 +925,7 @@ class ArchiveWriter:
             return
         with self._count_lock:
             self._n_enqueued += 1
-            self._queue.put(item)
+            self._queue.put(item)   # no wake-up: the writer collects every _BATCH_PERIOD_S
 
     def _count_dropped(self, n: int) -> None:
         with self._count_lock:
@@ -813,7 +950,7 @@ class ArchiveWriter:
         if not self._thread.is_alive():
             return self._finished and self._error is None
         request = _FlushRequest()
-        self._queue.put(request)
+        self._queue.put(request, urgent=True)
         return request.done.wait(timeout)
 
     @property
@@ -848,7 +985,7 @@ class ArchiveWriter:
                 if thread is None:  # never started: no other thread can touch the writer
                     self._finish()
                 else:
-                    self._queue.put(_STOP)
+                    self._queue.put(_STOP, urgent=True)
         atexit.unregister(self._stop_at_exit)
         if thread is not None:
             thread.join(timeout)
@@ -876,6 +1013,7 @@ class ArchiveWriter:
     # -- writer thread ------------------------------------------------------------------------
 
     def _run(self) -> None:
+        name_this_thread("archive-writer")
         try:
             self._loop()
         except BaseException as exc:  # a bug here must not leave producers queueing forever
@@ -883,11 +1021,7 @@ class ArchiveWriter:
         self._finish()
         # Anything that slipped in behind the stop marker was not archived: say so.
         late = 0
-        while True:
-            try:
-                extra = self._queue.get_nowait()
-            except queue.Empty:
-                break
+        for extra in self._queue.take():
             if isinstance(extra, _FlushRequest):
                 extra.done.set()
             elif extra is not _STOP:
@@ -899,31 +1033,39 @@ class ArchiveWriter:
 
     def _loop(self) -> None:
         latency = self._max_latency_s
-        pending_since: float | None = None  # monotonic time of the oldest unflushed message
-        get = self._queue.get
+        period = min(_BATCH_PERIOD_S, latency)
+        box = self._queue
+        pending_since: float | None = None  # monotonic time the oldest unflushed message came
+        taken = time.monotonic()            # every message taken next came after this
         while True:
-            if pending_since is None:
-                item = get()
-            else:
-                wait = pending_since + latency - time.monotonic()
-                try:
-                    item = get(timeout=wait) if wait > 0 else self._queue.get_nowait()
-                except queue.Empty:
-                    item = None
-            if item is _STOP:
-                break
-            if isinstance(item, _FlushRequest):
-                self._flush_to_os()
-                pending_since = None
-                item.done.set()
-                continue
-            if item is not None:
+            items = box.take()
+            now = time.monotonic()
+            for i, item in enumerate(items):
+                if item is _STOP:
+                    box.put_back(items[i + 1:])   # for _run to count as not archived
+                    return
+                if isinstance(item, _FlushRequest):
+                    self._flush_to_os()
+                    pending_since = None
+                    item.done.set()
+                    continue
                 self._write(item)
                 if pending_since is None:
-                    pending_since = time.monotonic()
-            if pending_since is not None and time.monotonic() - pending_since >= latency:
+                    pending_since = taken
+            taken = now
+            now = time.monotonic()
+            if pending_since is not None and now - pending_since >= latency:
                 self._flush_to_os()
                 pending_since = None
+            if pending_since is None and not items:
+                box.wait(None)          # idle: the next message wakes the writer at once
+                taken = time.monotonic()
+            else:
+                # Busy: collect what arrives for a period (one wake-up per batch, not per
+                # message), never past the flush deadline.
+                timeout = period if pending_since is None else min(
+                    period, pending_since + latency - now)
+                box.wait(max(0.0, timeout))
 
     def _write(self, item: tuple[Any, ...]) -> None:
         if self._error is not None:

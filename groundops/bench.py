@@ -6,6 +6,8 @@
   a real sim process at real-time speed.
 - ``archive``: messages/s the MCAP writer sustains.
 - ``sim``: simulated seconds per wall second of the onboard sim at unthrottled speed.
+- ``ingest``: CPU time per TM packet of the server's ingest path, by thread (in one process, no
+  network; :mod:`groundops._bench_ingest`).
 - ``descent``: real-time factor of a full unthrottled descent (``pdi`` scenario to touchdown)
   with all flight software and the TM/TC services, and the time to build the checkpoint.
 """
@@ -296,6 +298,10 @@ def run(name: str, *, seconds: float | None = None, count: int = 200) -> Iterato
         from ._bench_fuzz import bench_fuzz
 
         yield from bench_fuzz(None if count == 200 else count)
+    elif name == "ingest":
+        from ._bench_ingest import bench_ingest
+
+        yield from bench_ingest(20_000 if count == 200 else count)
     elif name == "soak":
         from ._bench_soak import bench_soak
 

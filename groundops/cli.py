@@ -936,7 +936,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks (one JSON object per figure)")
     p.add_argument("name", choices=["tm", "tc", "archive", "sim", "descent", "montecarlo",
-                                    "console", "cameras", "vision", "fuzz", "soak"])
+                                    "console", "cameras", "vision", "fuzz", "soak", "ingest"])
     p.add_argument("--seconds", type=float, default=None,
                    help="duration (tm: default 10 s; sim: default one orbital period; "
                         "soak: default 600 s)")

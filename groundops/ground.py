@@ -20,6 +20,8 @@ from typing import Any
 
 import zenoh
 
+from ._osthread import name_this_thread
+from ._tm_json import TmMessage
 from .archive import ArchiveWriter, pose_in_frame
 from .audit import AUDIT_TOPIC, AuditTrail
 from .authority import CommandAuthority
@@ -277,6 +279,7 @@ class GroundSegment:
         Each packet is stamped with its ground reception time as it leaves zenoh's queue (within
         a GIL time slice of its arrival while the pump keeps up).
         """
+        name_this_thread("ground-tm-pump")
         while True:
             batch: list[tuple[bytes, int]] = []
             try:
@@ -297,6 +300,7 @@ class GroundSegment:
                 self._inbox.put(("tm_batch", batch, batch[0][1]))
 
     def _ingest_loop(self) -> None:
+        name_this_thread("ground-ingest")
         while True:
             kind, item, ground_ns = self._inbox.get()
             if kind == "stop":
@@ -345,18 +349,29 @@ class GroundSegment:
 
     def _ingest_hk(self, pkt: TmPacket, ground_ns: int) -> None:
         assert pkt.packet is not None
-        values, alarms = self.store.update_packet(pkt.packet, pkt.content, pkt.obt_ns, ground_ns)
+        # Stored, limit-checked and put in JSON for the stream and the archive in one pass over
+        # the values (each float formatted once); the hub streams msg.stream_text as is.
+        values, alarms, texts = self.store.update_packet_json(
+            pkt.packet, pkt.content, pkt.obt_ns, ground_ns, pkt.seq_count)
         self.samples_ingested += len(values)
-        msg = {"type": "tm", "packet": pkt.packet, "seq": pkt.seq_count, "obt_ns": pkt.obt_ns,
-               "ground_ns": ground_ns, "params": values}
+        msg = TmMessage(type="tm", packet=pkt.packet, seq=pkt.seq_count, obt_ns=pkt.obt_ns,
+                        ground_ns=ground_ns, params=values)
+        if texts is not None:
+            msg.stream_text = texts[0]
         if self.archive:
-            self.archive.write_json(T_PARAMS, {
-                "packet": pkt.packet, "seq": pkt.seq_count, "obt_ns": pkt.obt_ns,
-                "ground_ns": ground_ns, "values": {k: v["value"] for k, v in values.items()}},
-                ground_ns, schema_name="groundops.TmPacket", schema=PARAMS_SCHEMA,
-                publish_time_ns=pkt.obt_ns)
+            if texts is not None:
+                self.archive.write_json_encoded(
+                    T_PARAMS, texts[1], ground_ns, schema_name="groundops.TmPacket",
+                    schema=PARAMS_SCHEMA, publish_time_ns=pkt.obt_ns)
+            else:
+                self.archive.write_json(T_PARAMS, {
+                    "packet": pkt.packet, "seq": pkt.seq_count, "obt_ns": pkt.obt_ns,
+                    "ground_ns": ground_ns, "values": {k: v["value"] for k, v in values.items()}},
+                    ground_ns, schema_name="groundops.TmPacket", schema=PARAMS_SCHEMA,
+                    publish_time_ns=pkt.obt_ns)
         self._emit(msg)
-        self._publish_alarms(alarms, ground_ns)
+        if alarms:
+            self._publish_alarms(alarms, ground_ns)
 
     def _publish_alarms(self, alarms: list[Any], ground_ns: int) -> None:
         for alarm in alarms:
@@ -414,6 +429,7 @@ class GroundSegment:
         self._emit({"type": "event", **d})
 
     def _timeout_loop(self) -> None:
+        name_this_thread("ground-timeouts")
         while not self._stop.wait(0.1):
             self.commander.check_timeouts()
 

@@ -14,6 +14,7 @@ from collections import deque
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from . import _tm_json
 from .dictionary import Dictionary, EventDef, ParameterDef
 
 #: A parameter not refreshed for this many of its packet's intervals is shown stale.
@@ -131,12 +132,24 @@ class TelemetryStore:
         self._event_ids = itertools.count(1)
         self.link: dict[int, LinkStats] = {}
         self.mode: str | None = None
+        # Per parameter, what update_packet needs (one lookup per value on the hot path):
+        # (current value, definition, whether any limits can apply).
+        self._entries: dict[str, tuple[ParameterValue, ParameterDef, bool]] = {
+            name: (self.values[name], p, p.limits is not None or bool(p.mode_limits))
+            for name, p in dictionary.parameters.items()}
+        # The same plus the parameter's JSON keys (None: not ASCII, the encoders do it).
+        self._json_entries: dict[str, tuple[ParameterValue, ParameterDef, bool, str | None,
+                                            str | None]] = {
+            name: (*e, *(_tm_json.keys_of(name) or (None, None)))
+            for name, e in self._entries.items()}
 
     # -- sequence counts ---------------------------------------------------------------------
     def count_packet(self, apid: int, seq: int, ground_ns: int) -> int:
         """Account one TM packet; returns how many packets were lost just before it."""
         with self.lock:
-            st = self.link.setdefault(apid, LinkStats())
+            st = self.link.get(apid)
+            if st is None:
+                st = self.link[apid] = LinkStats()
             lost = 0
             if st.last_seq is not None:
                 expected = (st.last_seq + 1) & 0x3FFF
@@ -179,23 +192,100 @@ class TelemetryStore:
         """
         out: dict[str, dict[str, Any]] = {}
         changed: list[Alarm] = []
+        entries = self._entries
+        isfinite = math.isfinite
         with self.lock:
             if "gnc_mode" in params:
                 self.mode = params["gnc_mode"][1]
             mode = self.mode
             for name, (raw, eng) in params.items():
-                pv = self.values[name]
-                pdef = self.dictionary.parameters[name]
-                limits = pdef.limits_for(mode)
-                state = limits.check(eng) if limits is not None and isinstance(
-                    eng, (int, float)) and not isinstance(eng, bool) else None
-                pv.raw, pv.value, pv.obt_ns, pv.ground_ns, pv.limit = raw, eng, obt_ns, ground_ns, state
-                out[name] = {"value": _json_number(eng), "limit": state}
+                pv, pdef, limited = entries[name]
+                state = None
+                if limited:
+                    limits = pdef.limits_for(mode)
+                    if limits is not None and isinstance(eng, (int, float)) and not isinstance(
+                            eng, bool):
+                        state = limits.check(eng)
+                pv.raw, pv.value, pv.limit = raw, eng, state
+                pv.obt_ns, pv.ground_ns = obt_ns, ground_ns
+                # JSON has no NaN: a missing measurement (e.g. no Sun) is null (_json_number).
+                out[name] = {"value": None if isinstance(eng, float) and not isfinite(eng)
+                             else eng, "limit": state}
                 if state is not None:
                     alarm = self._update_alarm(pdef, mode, state, eng, ground_ns)
                     if alarm is not None:
                         changed.append(alarm)
         return out, changed
+
+    def update_packet_json(
+            self, packet: str, params: dict[str, tuple[Any, Any]], obt_ns: int, ground_ns: int,
+            seq: int) -> tuple[dict[str, dict[str, Any]], list[Alarm], tuple[str, bytes] | None]:
+        """:meth:`update_packet`, plus the packet's live-stream and archive JSON (the ingest hot
+        path: one pass over the values, each float formatted once).
+
+        Returns:
+            ``(values, alarms, texts)``: ``values`` and ``alarms`` as :meth:`update_packet`;
+            ``texts`` is ``(stream, archive)``, byte for byte what the stream's encoder makes of
+            ``{"type": "tm", "packet", "seq", "obt_ns", "ground_ns", "params": values}`` (str)
+            and the archive's of ``{"packet", "seq", "obt_ns", "ground_ns", "values": {name:
+            value}}`` (UTF-8 bytes), or None when a value is not one it formats itself (then
+            encode those dicts). See :mod:`groundops._tm_json`.
+        """
+        out: dict[str, dict[str, Any]] = {}
+        changed: list[Alarm] = []
+        entries = self._json_entries
+        frepr, irepr, esc = _tm_json.float_repr, _tm_json.int_repr, _tm_json.encode_ascii
+        limit_json = _tm_json.LIMIT_JSON
+        stream: list[str] = []
+        archive: list[str] = []
+        exact = True            # every piece is what the encoders would write
+        with self.lock:
+            if "gnc_mode" in params:
+                self.mode = params["gnc_mode"][1]
+            mode = self.mode
+            for name, (raw, eng) in params.items():
+                pv, pdef, limited, ks, ka = entries[name]
+                if limited:
+                    state = None
+                    limits = pdef.limits_for(mode)
+                    if limits is not None and isinstance(eng, (int, float)) and not isinstance(
+                            eng, bool):
+                        state = limits.check(eng)
+                    lt = limit_json.get(state)
+                else:
+                    state, lt = None, "null"
+                pv.raw, pv.value, pv.limit = raw, eng, state
+                pv.obt_ns, pv.ground_ns = obt_ns, ground_ns
+                t = type(eng)
+                if t is float:
+                    if eng - eng == 0.0:
+                        val, vt = eng, frepr(eng)
+                    else:           # JSON has no NaN: a missing measurement is null
+                        val, vt = None, "null"
+                elif t is int:
+                    val, vt = eng, irepr(eng)
+                elif t is bool:
+                    val, vt = eng, ("true" if eng else "false")
+                elif t is str and eng.isascii():
+                    val, vt = eng, esc(eng)
+                elif eng is None:
+                    val, vt = None, "null"
+                else:               # anything else: the encoders' business
+                    val, vt, exact = _json_number(eng), "", False
+                out[name] = {"value": val, "limit": state}
+                if exact:
+                    if ks is None or lt is None:
+                        exact = False
+                    else:
+                        stream.append(f"{ks}{vt},\"limit\":{lt}}}")
+                        archive.append(ka + vt)
+                if state is not None:
+                    alarm = self._update_alarm(pdef, mode, state, eng, ground_ns)
+                    if alarm is not None:
+                        changed.append(alarm)
+        texts = _tm_json.assemble(packet, seq, obt_ns, ground_ns, stream, archive) if exact \
+            else None
+        return out, changed, texts
 
     def _update_alarm(self, pdef: ParameterDef, mode: str | None, state: str, value: Any,
                       now_ns: int) -> Alarm | None:
