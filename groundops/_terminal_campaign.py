@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 
 import groundops.montecarlo._campaign  # noqa: F401  (copy support: memoryviews, OpenCV ORB)
+from groundops.montecarlo._execute import _done_indices
 from onboard_sim._terrain_synth import terrain_cache_off
 
 LATERAL_MAX_MPS = 0.5
@@ -517,18 +518,6 @@ def write_outputs(out: Path, rows: list[dict[str, Any]], summary: dict[str, Any]
     (out / "cases.md").write_text("\n".join(lines) + "\n")
 
 
-def _done(path: Path) -> dict[int, dict[str, Any]]:
-    out: dict[int, dict[str, Any]] = {}
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue   # a line cut by an interruption
-            out[int(row["index"])] = row
-    return out
-
-
 def run_campaign(campaign: TerminalCampaign, *, runs: int, seed: int, out: Path,
                  workers: int = 2, resume: bool = False, nice: int = 10,
                  progress: bool = True) -> dict[str, Any]:
@@ -563,7 +552,7 @@ def run_campaign(campaign: TerminalCampaign, *, runs: int, seed: int, out: Path,
         old = json.loads(meta_path.read_text()) if meta_path.exists() else None
         if old is not None and old != meta:
             raise ValueError(f"{out} holds a campaign with other settings or seed")
-        done = _done(jsonl)
+        done = _done_indices(jsonl)
     meta_path.write_text(json.dumps(meta, indent=2))
     todo = [k for k in range(runs) if k not in done]
     cdict = asdict(campaign)
