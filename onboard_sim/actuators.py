@@ -44,6 +44,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
+from . import _truth_kernel as _k
 from .frames import Vec3, cross
 
 ME_THRUST_N = 460.0
@@ -113,9 +116,7 @@ class ThrusterSpec:
 
 def _pulse_g(t: float, a: float, tau: float) -> float:
     """∫0^t (1 − a e^{−u/τ}) du: equivalent full-thrust time of the first t seconds of a pulse."""
-    if t > 30.0 * tau:
-        return t - a * tau
-    return t - a * tau * (1.0 - math.exp(-t / tau))
+    return _k.pulse_g(float(t), float(a), float(tau))
 
 
 def lander_rct_layout(thrust_n: float = RCT_THRUST_N, isp_s: float = RCT_ISP_S
@@ -172,26 +173,39 @@ class ThrusterBank:
         self.propellant_available = True
         self.pulse_model = True
         """Apply the pulse model (False: ideal rectangular pulses, as in issue 2)."""
-        self._pulse_t = [0.0] * self.n   # time since the valve opened, s (continuing pulses)
-        self._pulse_full = [False] * self.n  # the previous physics step was fully on
+        self._pulse_t = np.zeros(self.n)   # time since the valve opened, s (continuing pulses)
+        self._pulse_full = np.zeros(self.n, dtype=np.bool_)  # previous step was fully on
+        self._min_on = np.array([s.min_on_s for s in self.specs], dtype=np.float64)
+        self._loss = np.array([s.pulse_loss for s in self.specs], dtype=np.float64)
+        self._tau = np.array([s.pulse_tau_s for s in self.specs], dtype=np.float64)
+        self.force_B: list[Vec3] = [
+            (s.thrust_n * s.direction_B[0], s.thrust_n * s.direction_B[1],
+             s.thrust_n * s.direction_B[2]) for s in self.specs]
+        """Force of each thruster at full thrust, body axes, N."""
+        self.mdot = [s.mass_flow_kg_s for s in self.specs]
+        """Propellant flow of each thruster when on, kg/s."""
+        self._force = np.array(self.force_B, dtype=np.float64).reshape(self.n, 3)
+        self._mdot = np.array(self.mdot, dtype=np.float64)
+        self._pos = np.array([s.position_B_m for s in self.specs],
+                             dtype=np.float64).reshape(self.n, 3)
         self._start_ns = 0
         self._substep_ns = 1
-        self._schedule: list[list[tuple[int, float]]] = []
+        self.clear_command()
         self.set_cm(cm_B_m)
 
     def set_cm(self, cm_B_m: Sequence[float]) -> None:
         """Move the centre of mass (recomputes every thruster's torque arm)."""
         self.cm_B_m = (float(cm_B_m[0]), float(cm_B_m[1]), float(cm_B_m[2]))
-        self.force_B: list[Vec3] = []
-        self.torque_B: list[Vec3] = []
-        for s in self.specs:
-            f = (s.thrust_n * s.direction_B[0], s.thrust_n * s.direction_B[1],
-                 s.thrust_n * s.direction_B[2])
-            arm = (s.position_B_m[0] - self.cm_B_m[0], s.position_B_m[1] - self.cm_B_m[1],
-                   s.position_B_m[2] - self.cm_B_m[2])
-            self.force_B.append(f)
-            self.torque_B.append(cross(arm, f))
-        self.mdot = [s.mass_flow_kg_s for s in self.specs]
+        self._torque = np.empty((self.n, 3))
+        _k.thruster_torques(self._pos, *self.cm_B_m, self._force, self._torque)
+        self._torque_list: list[Vec3] | None = None
+
+    @property
+    def torque_B(self) -> list[Vec3]:
+        """Torque of each thruster at full thrust about the current CoM, body axes, N m."""
+        if self._torque_list is None:
+            self._torque_list = [tuple(r) for r in self._torque.tolist()]  # type: ignore[misc]
+        return self._torque_list  # type: ignore[return-value]
 
     def force_torque(self, fractions: Sequence[float]) -> tuple[Vec3, Vec3, float]:
         """Force, torque and mass flow for given duty fractions, ignoring failure flags.
@@ -203,9 +217,10 @@ class ThrusterBank:
             (force_B N, torque about the CoM body axes N m, mass flow kg/s).
         """
         fx = fy = fz = tx = ty = tz = md = 0.0
+        torque_B = self.torque_B
         for i, k in enumerate(fractions):
             if k:
-                f, t = self.force_B[i], self.torque_B[i]
+                f, t = self.force_B[i], torque_B[i]
                 fx += k * f[0]; fy += k * f[1]; fz += k * f[2]  # noqa: E702
                 tx += k * t[0]; ty += k * t[1]; tz += k * t[2]  # noqa: E702
                 md += k * self.mdot[i]
@@ -223,12 +238,20 @@ class ThrusterBank:
         self._start_ns = int(start_ns)
         self._substep_ns = int(substep_ns)
         inv = 1.0 / self._substep_ns
-        self._schedule = [[(j, min(1.0, on * inv)) for j, on in step if on > 0]
-                          for step in schedule]
+        # flattened, in the order commanded (the sums keep that order)
+        rows = [[(j, on) for j, on in step if on > 0] for step in schedule]
+        off = np.zeros(len(rows) + 1, dtype=np.int64)
+        np.cumsum([len(r) for r in rows], out=off[1:])
+        flat = np.array([p for r in rows for p in r], dtype=np.int64).reshape(-1, 2)
+        self._sched = (np.ascontiguousarray(flat[:, 0]), np.minimum(flat[:, 1] * inv, 1.0), off)
 
     def clear_command(self) -> None:
         """Command every thruster off."""
-        self._schedule = []
+        self._sched = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(1, dtype=np.int64))
+
+    def flags(self) -> tuple[np.ndarray, np.ndarray]:
+        """(failed_off, stuck_on) as (n,) bool arrays (for the compiled step)."""
+        return (np.array(self.failed_off, dtype=np.bool_), np.array(self.stuck_on, dtype=np.bool_))
 
     def outputs(self, t_ns: int) -> tuple[Vec3, Vec3, float, int]:
         """What the thrusters do during the physics step that starts at ``t_ns``.
@@ -243,57 +266,12 @@ class ThrusterBank:
 
         Stateful (pulse tracking): call once per physics step, in time order.
         """
-        full = self._pulse_full
-        if not self.propellant_available:
-            for j in range(self.n):
-                full[j] = False
-            return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0
-        k = (t_ns - self._start_ns) // self._substep_ns
-        active: list[tuple[int, float]] = (
-            self._schedule[k] if 0 <= k < len(self._schedule) else [])
-        if not active and not any(self.stuck_on):
-            if any(full):
-                for j in range(self.n):
-                    full[j] = False
-            return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0
-        fx = fy = fz = tx = ty = tz = md = 0.0
-        mask = 0
-        failed, stuck = self.failed_off, self.stuck_on
-        dt = dt_ns * 1e-9
-        inv_dt = 1.0 / dt
-        pulse_t = self._pulse_t
-        fired_full = 0
-        for j, frac in active:
-            if failed[j] or stuck[j]:
-                continue
-            if self.pulse_model:
-                sp = self.specs[j]
-                on = frac * dt
-                t0 = pulse_t[j] if full[j] else 0.0
-                if t0 == 0.0 and on < sp.min_on_s:
-                    on = min(sp.min_on_s, dt)
-                a, tau = sp.pulse_loss, sp.pulse_tau_s
-                kf = (_pulse_g(t0 + on, a, tau) - _pulse_g(t0, a, tau)) * inv_dt
-                km = on * inv_dt
-                pulse_t[j] = t0 + on
-                if km >= 1.0 - 1e-9:
-                    fired_full |= 1 << j
-            else:
-                kf = km = frac
-            f, t = self.force_B[j], self.torque_B[j]
-            fx += kf * f[0]; fy += kf * f[1]; fz += kf * f[2]  # noqa: E702
-            tx += kf * t[0]; ty += kf * t[1]; tz += kf * t[2]  # noqa: E702
-            md += km * self.mdot[j]
-            mask |= 1 << j
-        for j in range(self.n):
-            full[j] = bool(fired_full >> j & 1)
-        for j in range(self.n):
-            if stuck[j] and not failed[j]:
-                f, t = self.force_B[j], self.torque_B[j]
-                fx += f[0]; fy += f[1]; fz += f[2]  # noqa: E702
-                tx += t[0]; ty += t[1]; tz += t[2]  # noqa: E702
-                md += self.mdot[j]
-                mask |= 1 << j
+        failed, stuck = self.flags()
+        sj, sf, sn = self._sched
+        fx, fy, fz, tx, ty, tz, md, mask = _k.rct_outputs(
+            (t_ns - self._start_ns) // self._substep_ns, int(dt_ns), self.propellant_available,
+            self.pulse_model, sj, sf, sn, failed, stuck, self._min_on, self._loss, self._tau,
+            self._force, self._torque, self._mdot, self._pulse_t, self._pulse_full)
         return (fx, fy, fz), (tx, ty, tz), md, mask
 
 
@@ -341,13 +319,12 @@ class MainEngineSpec:
         return self.thrust_n / (self.isp_s * G0_MPS2)
 
 
-def _zoh_matrices(tr: EngineTransient, dt_s: float) -> tuple[tuple[float, ...], ...]:
+def _zoh_matrices(tr: EngineTransient, dt_s: float) -> np.ndarray:
     """Exact one-step transition of [x1, x1', x3, q] with the valve u held over the step.
 
     x3 is the first-order lag (ẋ3 = (u − x3)/τ), x1 the second-order output
-    (ẍ1 = ω²(x3 − x1) − 2ζω ẋ1), q = ∫ x1 dt. Returns the 4×5 matrix [Φ | Γ] (rows).
+    (ẍ1 = ω²(x3 − x1) − 2ζω ẋ1), q = ∫ x1 dt. Returns the (4, 5) matrix [Φ | Γ].
     """
-    import numpy as np
     from scipy.linalg import expm
 
     w, z, tau = tr.omega_rad_s, tr.zeta, tr.tau_s
@@ -356,8 +333,7 @@ def _zoh_matrices(tr: EngineTransient, dt_s: float) -> tuple[tuple[float, ...], 
     a[1, 0], a[1, 1], a[1, 2] = -w * w, -2.0 * z * w, w * w
     a[2, 2], a[2, 4] = -1.0 / tau, 1.0 / tau
     a[3, 0] = 1.0
-    e = expm(a * dt_s)
-    return tuple(tuple(float(x) for x in e[i]) for i in range(4))
+    return np.ascontiguousarray(expm(a * dt_s)[:4])
 
 
 class MainEngine:
@@ -379,8 +355,8 @@ class MainEngine:
         self.valve_open = False
         """Valve state after the latency."""
         self._pending: list[tuple[int, bool]] = []
-        self._x = [0.0, 0.0, 0.0]
-        self._zoh: dict[int, tuple[tuple[tuple[float, ...], ...], ...]] = {}
+        self._x = np.zeros(3)
+        self._zoh: dict[int, np.ndarray] = {}
         self._live = False
         self._latency_ns = int(round(self.spec.latency_s * 1e9))
         self.thrust_n = 0.0
@@ -395,6 +371,10 @@ class MainEngine:
         p = self.spec.position_B_m
         arm = (p[0] - cm_B_m[0], p[1] - cm_B_m[1], p[2] - cm_B_m[2])
         self.torque_unit_B = cross(arm, self.force_unit_B)
+        self.force_arr = np.array(self.force_unit_B, dtype=np.float64)
+        """(3,) force at full thrust, body axes, N (the compiled step's form)."""
+        self.torque_arr = np.array(self.torque_unit_B, dtype=np.float64)
+        """(3,) torque about the CoM at full thrust, N m."""
 
     def command(self, t_ns: int, on: bool) -> None:
         """Valve command issued at simulation time ``t_ns`` (takes effect after the latency)."""
@@ -421,25 +401,20 @@ class MainEngine:
             self.valve_open = self._pending.pop(0)[1]
         u_open = (self.valve_open or self.stuck_on) and not self.failed_off
         u = 1.0 if (u_open and propellant_available) else 0.0
-        x = self._x
-        if u == 0.0 and abs(x[0]) < 1e-9 and abs(x[1]) < 1e-9 and abs(x[2]) < 1e-9:
-            x[0] = x[1] = x[2] = 0.0
+        frac, burning = _k.engine_response(u, self._x, self.zoh(dt_ns), dt_ns * 1e-9)
+        if not burning:
             self.thrust_n = 0.0
             self._live = bool(self._pending) or self.valve_open
             return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0
-        mats = self._zoh.get(dt_ns)
-        if mats is None:
-            mats = self._zoh[dt_ns] = (_zoh_matrices(self.spec.decay, dt_ns * 1e-9),
-                                       _zoh_matrices(self.spec.rise, dt_ns * 1e-9))
-        r0, r1, r2, r3 = mats[1] if u else mats[0]
-        x0, x1, x2 = x
-        n0 = r0[0] * x0 + r0[1] * x1 + r0[2] * x2 + r0[4] * u
-        n1 = r1[0] * x0 + r1[1] * x1 + r1[2] * x2 + r1[4] * u
-        n2 = r2[0] * x0 + r2[1] * x1 + r2[2] * x2 + r2[4] * u
-        q = r3[0] * x0 + r3[1] * x1 + r3[2] * x2 + r3[4] * u
-        x[0], x[1], x[2] = n0, n1, n2
-        frac = max(0.0, q / (dt_ns * 1e-9))  # mean output over the step; no negative thrust
         self.thrust_n = frac * self.spec.thrust_n
         f, t = self.force_unit_B, self.torque_unit_B
         return ((frac * f[0], frac * f[1], frac * f[2]), (frac * t[0], frac * t[1], frac * t[2]),
                 frac * self.spec.mass_flow_kg_s)
+
+    def zoh(self, dt_ns: int) -> np.ndarray:
+        """(2, 4, 5) exact transitions over a step of ``dt_ns``: [decay, rise] (cached)."""
+        mats = self._zoh.get(dt_ns)
+        if mats is None:
+            mats = self._zoh[dt_ns] = np.stack((_zoh_matrices(self.spec.decay, dt_ns * 1e-9),
+                                                _zoh_matrices(self.spec.rise, dt_ns * 1e-9)))
+        return mats

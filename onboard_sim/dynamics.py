@@ -24,8 +24,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
+
+from . import _truth_kernel as _k
 from .environment import MU_MOON_M3_S2
-from .frames import Vec3, inv3, rotate_inv
+from .frames import Vec3, inv3
 
 State = tuple[float, ...]
 """13 floats: r_BM_I (m), v_BM_I (m/s), q_BI (w-first), omega_BI_B (rad/s)."""
@@ -76,13 +79,17 @@ class MassProperties:
     inertia_B_kgm2: tuple[Vec3, Vec3, Vec3]
 
     def __post_init__(self) -> None:
-        self.inertia_inv = inv3(self.inertia_B_kgm2)
-        """Inverse of the inertia tensor, rows, 1/(kg m²)."""
+        self.set_inertia(self.inertia_B_kgm2)
 
     def set_inertia(self, inertia_B_kgm2: tuple[Vec3, Vec3, Vec3]) -> None:
         """Replace the inertia tensor (keeps the cached inverse consistent)."""
         self.inertia_B_kgm2 = inertia_B_kgm2
         self.inertia_inv = inv3(inertia_B_kgm2)
+        """Inverse of the inertia tensor, rows, 1/(kg m²)."""
+        self.J = np.array(inertia_B_kgm2, dtype=np.float64)
+        """(3, 3) the inertia as an array (the compiled step's form), kg m²."""
+        self.J_inv = np.array(self.inertia_inv, dtype=np.float64)
+        """(3, 3) its inverse, 1/(kg m²)."""
 
 
 def gravity_gradient_torque_B(r_BM_I: Sequence[float], q_BI: Sequence[float], mu: float,
@@ -95,37 +102,9 @@ def gravity_gradient_torque_B(r_BM_I: Sequence[float], q_BI: Sequence[float], mu
         mu: Gravitational parameter, m³/s².
         inertia: 3×3 inertia about the CoM, body axes, kg m².
     """
-    rb = rotate_inv(q_BI, r_BM_I)
-    r2 = rb[0] * rb[0] + rb[1] * rb[1] + rb[2] * rb[2]
-    k = 3.0 * mu / (r2 * r2 * math.sqrt(r2))
-    (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = inertia
-    jx = j00 * rb[0] + j01 * rb[1] + j02 * rb[2]
-    jy = j10 * rb[0] + j11 * rb[1] + j12 * rb[2]
-    jz = j20 * rb[0] + j21 * rb[1] + j22 * rb[2]
-    return (k * (rb[1] * jz - rb[2] * jy), k * (rb[2] * jx - rb[0] * jz),
-            k * (rb[0] * jy - rb[1] * jx))
-
-
-def _rot_deriv(qw: float, qx: float, qy: float, qz: float, p: float, q: float, r: float,
-               tx: float, ty: float, tz: float, J: Sequence[Sequence[float]],
-               Ji: Sequence[Sequence[float]]) -> tuple[float, ...]:
-    (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = J
-    hx = j00 * p + j01 * q + j02 * r
-    hy = j10 * p + j11 * q + j12 * r
-    hz = j20 * p + j21 * q + j22 * r
-    mx = tx - (q * hz - r * hy)  # τ − ω × Jω
-    my = ty - (r * hx - p * hz)
-    mz = tz - (p * hy - q * hx)
-    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = Ji
-    return (
-        0.5 * (-qx * p - qy * q - qz * r),
-        0.5 * (qw * p + qy * r - qz * q),
-        0.5 * (qw * q + qz * p - qx * r),
-        0.5 * (qw * r + qx * q - qy * p),
-        i00 * mx + i01 * my + i02 * mz,
-        i10 * mx + i11 * my + i12 * mz,
-        i20 * mx + i21 * my + i22 * mz,
-    )
+    return _k.gravity_gradient(float(r_BM_I[0]), float(r_BM_I[1]), float(r_BM_I[2]),
+                               float(q_BI[0]), float(q_BI[1]), float(q_BI[2]), float(q_BI[3]),
+                               float(mu), np.asarray(inertia, dtype=np.float64))
 
 
 def rk4_rotational(q_BI: Sequence[float], w_B: Sequence[float], dt_s: float,
@@ -140,28 +119,11 @@ def rk4_rotational(q_BI: Sequence[float], w_B: Sequence[float], dt_s: float,
     Returns:
         (q_BI renormalised, omega_BI_B) at the end of the step.
     """
-    tx, ty, tz = torque_B
-    J, Ji = mass.inertia_B_kgm2, mass.inertia_inv
-    h, h2 = dt_s, 0.5 * dt_s
-    a0, a1, a2, a3 = q_BI
-    b0, b1, b2 = w_B
-    k1 = _rot_deriv(a0, a1, a2, a3, b0, b1, b2, tx, ty, tz, J, Ji)
-    k2 = _rot_deriv(a0 + h2 * k1[0], a1 + h2 * k1[1], a2 + h2 * k1[2], a3 + h2 * k1[3],
-                    b0 + h2 * k1[4], b1 + h2 * k1[5], b2 + h2 * k1[6], tx, ty, tz, J, Ji)
-    k3 = _rot_deriv(a0 + h2 * k2[0], a1 + h2 * k2[1], a2 + h2 * k2[2], a3 + h2 * k2[3],
-                    b0 + h2 * k2[4], b1 + h2 * k2[5], b2 + h2 * k2[6], tx, ty, tz, J, Ji)
-    k4 = _rot_deriv(a0 + h * k3[0], a1 + h * k3[1], a2 + h * k3[2], a3 + h * k3[3],
-                    b0 + h * k3[4], b1 + h * k3[5], b2 + h * k3[6], tx, ty, tz, J, Ji)
-    h6 = h / 6.0
-    qw = a0 + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
-    qx = a1 + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
-    qy = a2 + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
-    qz = a3 + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
-    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    return ((qw / n, qx / n, qy / n, qz / n),
-            (b0 + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
-             b1 + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
-             b2 + h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6])))
+    out = _k.rk4_rotational(float(q_BI[0]), float(q_BI[1]), float(q_BI[2]), float(q_BI[3]),
+                            float(w_B[0]), float(w_B[1]), float(w_B[2]), float(dt_s),
+                            float(torque_B[0]), float(torque_B[1]), float(torque_B[2]),
+                            mass.J, mass.J_inv)
+    return (out[0], out[1], out[2], out[3]), (out[4], out[5], out[6])
 
 
 def rk4_step(y: State, dt_s: float, t_s: float, gravity: GravityModel,
@@ -185,8 +147,14 @@ def rk4_step(y: State, dt_s: float, t_s: float, gravity: GravityModel,
     Returns:
         State at ``t_s + dt_s`` with the quaternion renormalised.
     """
-    r, v = rk4_translational((y[0], y[1], y[2]), (y[3], y[4], y[5]), dt_s, t_s, gravity,
-                             accel_ext_I)
+    if type(gravity) is PointMassGravity:
+        e = accel_ext_I
+        o = _k.rk4_point_mass(y[0], y[1], y[2], y[3], y[4], y[5], float(dt_s), gravity.mu_m3_s2,
+                              float(e[0]), float(e[1]), float(e[2]))
+        r, v = (o[0], o[1], o[2]), (o[3], o[4], o[5])
+    else:
+        r, v = rk4_translational((y[0], y[1], y[2]), (y[3], y[4], y[5]), dt_s, t_s, gravity,
+                                 accel_ext_I)
     q, w = rk4_rotational((y[6], y[7], y[8], y[9]), (y[10], y[11], y[12]), dt_s, torque_B,
                           mass)
     return (*r, *v, *q, *w)

@@ -39,6 +39,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
+
+from . import _truth_kernel as _k
 from .frames import Vec3
 from .mass_properties import TankConfig, liquid_height_m
 
@@ -56,18 +59,18 @@ class SloshModel:
     def __init__(self, tanks: Sequence[TankConfig]) -> None:
         self.tanks = tuple(tanks)
         n = len(self.tanks)
-        self.s = [[0.0, 0.0] for _ in range(n)]
-        """Lateral displacement of each slosh mass from neutral, body x/y, m."""
-        self.v = [[0.0, 0.0] for _ in range(n)]
-        """Its rate, m/s."""
-        self.mass_kg = [0.0] * n
-        """Slosh mass m1 of each tank, kg."""
-        self.pos_B_m: list[Vec3] = [(0.0, 0.0, 0.0)] * n
-        """Neutral position of each slosh mass, structural frame, m."""
-        self._kgeo = [0.0] * n      # (ξ/R) tanh(ξh/R), 1/m
-        self._acap = [0.0] * n      # capillary restoring acceleration, m/s²
-        self._smax = [0.5 * t.radius_m for t in self.tanks]
-        self._zeta = [t.slosh_damping for t in self.tanks]
+        self.s = np.zeros((n, 2))
+        """(n, 2) lateral displacement of each slosh mass from neutral, body x/y, m."""
+        self.v = np.zeros((n, 2))
+        """(n, 2) its rate, m/s."""
+        self.mass_kg = np.zeros(n)
+        """(n,) slosh mass m1 of each tank, kg."""
+        self.pos_B_m = np.zeros((n, 3))
+        """(n, 3) neutral position of each slosh mass, structural frame, m."""
+        self._kgeo = np.zeros(n)      # (ξ/R) tanh(ξh/R), 1/m
+        self._acap = np.zeros(n)      # capillary restoring acceleration, m/s²
+        self._smax = np.array([0.5 * t.radius_m for t in self.tanks], dtype=np.float64)
+        self._zeta = np.array([t.slosh_damping for t in self.tanks], dtype=np.float64)
 
     def set_loads(self, loads_kg: Sequence[float]) -> None:
         """Update slosh mass, location and frequency coefficient from the tank loads (kg)."""
@@ -85,6 +88,11 @@ class SloshModel:
             depth = R / XI1 * th
             b = t.bottom_B_m
             self.pos_B_m[i] = (b[0], b[1], b[2] + h - depth)
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """(mass, pos, kgeo, acap, smax, zeta, s, v): the model for the compiled step."""
+        return (self.mass_kg, self.pos_B_m, self._kgeo, self._acap, self._smax, self._zeta,
+                self.s, self.v)
 
     def frequency_rad_s(self, i: int, axial_accel_mps2: float) -> float:
         """First-mode angular frequency of tank ``i`` at an axial specific force, rad/s."""
@@ -104,50 +112,10 @@ class SloshModel:
             (torque on the rigid body about the CoM from the relative slosh accelerations, N m,
             body axes; Σ m1 s, kg m, body axes: the first moment of the displacements).
         """
-        tx = ty = tz = 0.0
-        mx = my = 0.0
-        fx, fy, fz = f_B
-        wx, wy, wz = wdot_B
-        cx, cy, cz = cm_B
-        fzp = fz if fz > 0.0 else 0.0
-        sqrt = math.sqrt
-        zeta = self._zeta
-        for i, m1 in enumerate(self.mass_kg):
-            if m1 == 0.0:
-                continue
-            p = self.pos_B_m[i]
-            px, py, pz = p[0] - cx, p[1] - cy, p[2] - cz
-            # Lateral specific force at the slosh mass: f + ω̇ × p.
-            ax = fx + (wy * pz - wz * py)
-            ay = fy + (wz * px - wx * pz)
-            om2 = self._kgeo[i] * (fzp + self._acap[i])
-            om = sqrt(om2)
-            c = 2.0 * zeta[i] * om
-            s, v = self.s[i], self.v[i]
-            accx = -ax - om2 * s[0] - c * v[0]
-            accy = -ay - om2 * s[1] - c * v[1]
-            v[0] += accx * dt_s
-            v[1] += accy * dt_s
-            s[0] += v[0] * dt_s
-            s[1] += v[1] * dt_s
-            lim = self._smax[i]
-            r2 = s[0] * s[0] + s[1] * s[1]
-            if r2 > lim * lim:  # inelastic stop at the linear model's limit
-                r = sqrt(r2)
-                k = lim / r
-                s[0] *= k
-                s[1] *= k
-                radial = (v[0] * s[0] + v[1] * s[1]) / (lim * lim)
-                if radial > 0.0:
-                    v[0] -= radial * s[0]
-                    v[1] -= radial * s[1]
-            # Reaction of the relative acceleration on the tank: F = −m1 s̈ (lateral).
-            Fx, Fy = -m1 * accx, -m1 * accy
-            tx += -pz * Fy
-            ty += pz * Fx
-            tz += px * Fy - py * Fx
-            mx += m1 * s[0]
-            my += m1 * s[1]
+        tx, ty, tz, mx, my = _k.slosh_step(
+            float(dt_s), float(f_B[0]), float(f_B[1]), float(f_B[2]), float(wdot_B[0]),
+            float(wdot_B[1]), float(wdot_B[2]), float(cm_B[0]), float(cm_B[1]), float(cm_B[2]),
+            *self.arrays())
         return (tx, ty, tz), (mx, my, 0.0)
 
     def mean_displacement_B_m(self) -> Vec3:
@@ -155,10 +123,9 @@ class SloshModel:
         mt = sum(self.mass_kg)
         if mt <= 0.0:
             return (0.0, 0.0, 0.0)
-        return (sum(m * s[0] for m, s in zip(self.mass_kg, self.s)) / mt,
-                sum(m * s[1] for m, s in zip(self.mass_kg, self.s)) / mt, 0.0)
+        return (float(sum(m * s[0] for m, s in zip(self.mass_kg, self.s)) / mt),
+                float(sum(m * s[1] for m, s in zip(self.mass_kg, self.s)) / mt), 0.0)
 
     def active(self) -> bool:
         """True when any slosh mass is displaced or moving (more than 1 µm or 1 µm/s)."""
-        return any(abs(s[0]) > 1e-6 or abs(s[1]) > 1e-6 or abs(v[0]) > 1e-6 or abs(v[1]) > 1e-6
-                   for s, v in zip(self.s, self.v))
+        return bool(_k.slosh_active(self.s, self.v))

@@ -168,9 +168,12 @@ class Spacecraft:
         veh = self.vehicle
         dt = self.physics_period_ns
         while veh.time_ns < end:
-            if veh.time_ns % fsw_p == 0:
+            t = veh.time_ns
+            if t % fsw_p == 0:
                 events.extend(self.step_fsw())
-            veh.step(dt)
+            # physics to the next FSW tick (or the end) in one compiled burst
+            n = min(fsw_p - t % fsw_p, end - t) // dt
+            veh.step_many(max(1, n), dt)
         return events
 
     # --- views -------------------------------------------------------------------------------

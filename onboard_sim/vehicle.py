@@ -66,6 +66,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from . import _truth_kernel as _k
 from .actuators import MainEngine, MainEngineSpec, ThrusterBank, ThrusterSpec, lander_rct_layout
 from .dynamics import (
     GravityModel,
@@ -122,6 +123,7 @@ from .slosh import SloshModel
 
 if TYPE_CHECKING:
     from .cameras import LdsCameras, LdsFrames
+    from .contact import ContactResult
     from .contact import ContactModel
     from .rangefinders import Llrf, RangeReading, Slrf
     from .terrain import MoonFrame, Terrain
@@ -335,6 +337,17 @@ MASS_UPDATE_KG = 0.01
 since the last update (and ``mass_update_s`` has passed): 10 Hz in a main-engine burn, rarely in
 RCT limit cycles. 10 g moves the CoM by < 0.02 mm."""
 
+_NO_SLOSH = (np.zeros(0), np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0),
+             np.zeros((0, 2)), np.zeros((0, 2)))
+"""The compiled step's slosh arrays for a vehicle without slosh."""
+_NO_PENDING = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+
+
+def _pending_arrays(pend: list[tuple[int, bool]]) -> tuple[np.ndarray, np.ndarray]:
+    """Pending main-engine valve changes as (time ns, 1 open / 0 close) int64 arrays."""
+    return (np.array([p[0] for p in pend], dtype=np.int64),
+            np.array([p[1] for p in pend], dtype=np.int64))
+
 SENSOR_NAMES = ("IMU", "SSU", "CASS", "CASS1", "CASS2", "CASS3", "LDS1", "LDS2")
 """Sensors :meth:`Vehicle.set_sensor_failed` knows."""
 
@@ -477,8 +490,12 @@ class Vehicle:
         # Gravity: central term in RK4, harmonics held (see the module docstring).
         self.held_gravity: HeldPerturbation | None = None
         if gravity is not None:
+            if type(gravity) is not PointMassGravity:
+                raise ConfigurationError(
+                    f"the truth integrator takes a PointMassGravity (any mu, 0 for none), got "
+                    f"{type(gravity).__name__}; harmonics go in config.gravity_degree")
             self.gravity: GravityModel = gravity
-            self._rk4_gravity: GravityModel = gravity
+            self._rk4_gravity: PointMassGravity = gravity
         elif config.gravity_degree >= 2:
             sh = SphericalHarmonicGravity(self.epoch_ns, config.gravity_degree)
             self.gravity = sh
@@ -499,6 +516,7 @@ class Vehicle:
         self._tank_share = [ox_share / n_ox if t.oxidiser else (1.0 - ox_share) / n_fu
                             for t in self.tanks]
         """Fraction of each kilogram burnt taken from each tank."""
+        self._tank_share_arr = np.array(self._tank_share, dtype=np.float64)
         self.thrusters = ThrusterBank(config.thrusters, config.cm_B_m)
         self.thrusters.pulse_model = config.rct_pulse_model
         self.main_engine = MainEngine(config.main_engine)
@@ -806,91 +824,112 @@ class Vehicle:
 
     def step(self, dt_ns: int) -> None:
         """Advance the truth by ``dt_ns`` (one physics step, thrusters per their schedule)."""
-        t_ns = self.time_ns
-        dt = dt_ns * 1e-9
-        force_B, torque_B, mdot, mask = self.thrusters.outputs_dt(t_ns, dt_ns)
-        self.last_on_mask = mask
-        me = self.main_engine
-        if me.live:
-            fm, tm, mm = me.step(t_ns, dt_ns, self.propellant_kg > 0.0)
-            if mm:
-                force_B = (force_B[0] + fm[0], force_B[1] + fm[1], force_B[2] + fm[2])
-                torque_B = (torque_B[0] + tm[0], torque_B[1] + tm[1], torque_B[2] + tm[2])
-                mdot += mm
-        self.force_B_n = force_B
-        y = self.y
-        q = (y[6], y[7], y[8], y[9])
-        m = self.mass.mass_kg
-        thrusting = bool(mdot)
-        if thrusting:
-            inv_m = 1.0 / m
-            f_B = (force_B[0] * inv_m, force_B[1] * inv_m, force_B[2] * inv_m)
-            a_I = rotate(q, f_B)
+        self.step_many(1, dt_ns)
+
+    def step_many(self, n: int, dt_ns: int) -> None:
+        """Advance the truth by ``n`` physics steps of ``dt_ns`` each.
+
+        The same as ``n`` calls of :meth:`step`, bit for bit; the steps run compiled
+        (:func:`._truth_kernel.advance`) in bursts broken where Python has its part: a new held
+        gravity value, a contact check near the ground, a mass-properties update.
+        """
+        left = int(n)
+        dt_ns = int(dt_ns)
+        while left > 0:
+            hg = self.held_gravity
+            if hg is not None and self.time_ns >= hg.valid_until_ns:
+                y = self.y
+                hg.get(self.time_ns, (y[0], y[1], y[2]), (y[3], y[4], y[5]))
+            left -= self._burst(left, dt_ns)
+            y = self.y
+            contact = self.contact
+            if contact is not None:
+                res = contact.step(self.time_ns, (y[0], y[1], y[2]), (y[3], y[4], y[5]),
+                                   (y[6], y[7], y[8], y[9]), (y[10], y[11], y[12]),
+                                   self.mass.cm_B_m)
+                if res.landed:
+                    self._touch(res, dt_ns)
+            if (self._unapplied_kg >= MASS_UPDATE_KG
+                    and self.time_ns - self._last_mass_update_ns >= self._mass_update_ns):
+                self._update_mass_properties()
+
+    def _burst(self, n: int, dt_ns: int) -> int:
+        """Up to ``n`` compiled steps (see :meth:`step_many`); returns how many were taken."""
+        K = _k
+        bank, me, sl = self.thrusters, self.main_engine, self.slosh
+        hg = self.held_gravity
+        # in the order of the kernel's vs indices (PROP .. ME_THRUST_N)
+        vs = np.array((
+            self.propellant_kg, self.mass.mass_kg, self._unapplied_kg, self._peak_accel,
+            *self._dv_B_acc, *self.dv_I_mps, *self.wdot_B_rps2, *self.force_B_n,
+            *self.slosh_torque_B_nm, me.thrust_n, self._rk4_gravity.mu_m3_s2,
+            *(hg.value_I if hg is not None else (0.0, 0.0, 0.0)), me.spec.mass_flow_kg_s,
+            me.spec.thrust_n), dtype=np.float64)
+        contact = self.contact
+        if contact is None:
+            until = K.INT64_MAX
+        elif contact._safe_until_ns is not None and contact._last_t_ns is not None:
+            until = contact._safe_until_ns  # the steps before it need no contact check
+        else:
+            until = 0  # one step, then the check
+        pend = me._pending
+        vi = np.array((
+            bank.propellant_available, self._slosh_live, self.last_on_mask, me._live,
+            me.valve_open, me.stuck_on, me.failed_off, self.config.gravity_gradient,
+            sl is not None, hg is not None, hg.valid_until_ns if hg is not None else 0, until,
+            self._last_mass_update_ns, self._mass_update_ns, bank.pulse_model, bank._start_ns,
+            bank._substep_ns, 0), dtype=np.int64)
+        y = np.array(self.y)
+        tank_kg = np.array(self.tank_kg, dtype=np.float64)
+        failed, stuck = bank.flags()
+        sj, sf, sn = bank._sched
+        slosh = sl.arrays() if sl is not None else _NO_SLOSH
+        taken = K.advance(
+            n, self.time_ns, dt_ns, y, vs, vi, tank_kg, self._tank_share_arr, self.mass.J,
+            self.mass.J_inv, np.array(self.mass.cm_B_m, dtype=np.float64), MASS_UPDATE_KG,
+            sj, sf, sn, failed, stuck, bank._min_on, bank._loss, bank._tau, bank._force,
+            bank._torque, bank._mdot, bank._pulse_t, bank._pulse_full, me._x, me.zoh(dt_ns),
+            me.force_arr, me.torque_arr,
+            *(_pending_arrays(pend) if pend else _NO_PENDING), *slosh)
+        self.time_ns += taken * dt_ns
+        self.y = tuple(y.tolist())
+        v = vs.tolist()
+        self.propellant_kg = v[K.PROP]
+        self.mass.mass_kg = v[K.MASS]
+        self._unapplied_kg = v[K.UNAPPLIED]
+        self._peak_accel = v[K.PEAK]
+        self._dv_B_acc = v[K.DVB:K.DVB + 3]
+        self.dv_I_mps = v[K.DVI:K.DVI + 3]
+        self.wdot_B_rps2 = tuple(v[K.WDOT:K.WDOT + 3])
+        self.force_B_n = tuple(v[K.FORCE:K.FORCE + 3])
+        self.slosh_torque_B_nm = tuple(v[K.SLOSH_T:K.SLOSH_T + 3])
+        me.thrust_n = v[K.ME_THRUST]
+        if self.tank_kg:
+            self.tank_kg[:] = tank_kg.tolist()
+        f = vi.tolist()
+        bank.propellant_available = bool(f[K.PROP_AVAIL])
+        self._slosh_live = bool(f[K.SLOSH_LIVE])
+        self.last_on_mask = f[K.ON_MASK]
+        me._live, me.valve_open = bool(f[K.ME_LIVE]), bool(f[K.ME_VALVE])
+        if f[K.PEND_NEXT]:
+            del pend[:f[K.PEND_NEXT]]
+        return taken
+
+    def _touch(self, res: ContactResult, dt_ns: int) -> None:
+        # The contact model holds the vehicle: its state, and the surface's push as specific
+        # force the accelerometer feels.
+        self.y = y = res.state
+        dv = res.dv_I_mps
+        if dv[0] or dv[1] or dv[2]:
+            dv_B = rotate_inv((y[6], y[7], y[8], y[9]), dv)
             acc = self._dv_B_acc
-            acc[0] += f_B[0] * dt; acc[1] += f_B[1] * dt; acc[2] += f_B[2] * dt  # noqa: E702
+            acc[0] += dv_B[0]; acc[1] += dv_B[1]; acc[2] += dv_B[2]  # noqa: E702
             dvi = self.dv_I_mps
-            dvi[0] += a_I[0] * dt; dvi[1] += a_I[1] * dt; dvi[2] += a_I[2] * dt  # noqa: E702
-            pk = max(abs(f_B[0]), abs(f_B[1]), abs(f_B[2]))
+            dvi[0] += dv[0]; dvi[1] += dv[1]; dvi[2] += dv[2]  # noqa: E702
+            pk = max(abs(dv_B[0]), abs(dv_B[1]), abs(dv_B[2])) / (dt_ns * 1e-9)
             if pk > self._peak_accel:
                 self._peak_accel = pk
-            accel = a_I
-        else:
-            f_B = (0.0, 0.0, 0.0)
-            accel = (0.0, 0.0, 0.0)
-        hg = self.held_gravity
-        if hg is not None:
-            g = (hg.value_I if t_ns < hg.valid_until_ns
-                 else hg.get(t_ns, (y[0], y[1], y[2]), (y[3], y[4], y[5])))
-            accel = (accel[0] + g[0], accel[1] + g[1], accel[2] + g[2])
-        torque = torque_B
-        sl = self.slosh
-        slosh_on = sl is not None and (thrusting or self._slosh_live)
-        if slosh_on:
-            ts, first = sl.step(dt, f_B, self.wdot_B_rps2, self.mass.cm_B_m)
-            # Thrust acts about the CoM moved by the slosh displacement: −Δc × F.
-            dcx, dcy = first[0] / m, first[1] / m
-            fx, fy, fz = force_B
-            ts = (ts[0] - dcy * fz, ts[1] + dcx * fz, ts[2] - (dcx * fy - dcy * fx))
-            torque = (torque[0] + ts[0], torque[1] + ts[1], torque[2] + ts[2])
-            self.slosh_torque_B_nm = ts
-            self._slosh_live = thrusting or sl.active()
-        if self.config.gravity_gradient:
-            gg = gravity_gradient_torque_B((y[0], y[1], y[2]), q, self._rk4_gravity.mu_m3_s2,
-                                           self.mass.inertia_B_kgm2)
-            torque = (torque[0] + gg[0], torque[1] + gg[1], torque[2] + gg[2])
-        w0x, w0y, w0z = y[10], y[11], y[12]
-        self.y = y = rk4_step(y, dt, t_ns * 1e-9, self._rk4_gravity, accel, torque, self.mass)
-        if slosh_on:  # ω̇ drives the slosh at the next step
-            inv_dt = 1.0 / dt
-            self.wdot_B_rps2 = ((y[10] - w0x) * inv_dt, (y[11] - w0y) * inv_dt,
-                                (y[12] - w0z) * inv_dt)
-        else:
-            self.wdot_B_rps2 = (0.0, 0.0, 0.0)
-        if mdot:
-            self._use_propellant(min(self.propellant_kg, mdot * dt))
-        contact = self.contact
-        if contact is not None:
-            res = contact.step(t_ns + dt_ns, (y[0], y[1], y[2]), (y[3], y[4], y[5]),
-                               (y[6], y[7], y[8], y[9]), (y[10], y[11], y[12]),
-                               self.mass.cm_B_m)
-            if res.landed:
-                self.y = y = res.state
-                dv = res.dv_I_mps
-                if dv[0] or dv[1] or dv[2]:
-                    # The surface's push is a specific force the accelerometer feels.
-                    dv_B = rotate_inv((y[6], y[7], y[8], y[9]), dv)
-                    acc = self._dv_B_acc
-                    acc[0] += dv_B[0]; acc[1] += dv_B[1]; acc[2] += dv_B[2]  # noqa: E702
-                    dvi = self.dv_I_mps
-                    dvi[0] += dv[0]; dvi[1] += dv[1]; dvi[2] += dv[2]  # noqa: E702
-                    pk = max(abs(dv_B[0]), abs(dv_B[1]), abs(dv_B[2])) / dt
-                    if pk > self._peak_accel:
-                        self._peak_accel = pk
-                self.wdot_B_rps2 = (0.0, 0.0, 0.0)
-        self.time_ns = t_ns + dt_ns
-        if (self._unapplied_kg >= MASS_UPDATE_KG
-                and self.time_ns - self._last_mass_update_ns >= self._mass_update_ns):
-            self._update_mass_properties()
+        self.wdot_B_rps2 = (0.0, 0.0, 0.0)
 
     _slosh_live = False
 

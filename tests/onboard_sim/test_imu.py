@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from onboard_sim import frames as fr
+from onboard_sim.dynamics import PointMassGravity
 from onboard_sim.environment import utc_ns
 from onboard_sim.sensors import AccelConfig, GyroConfig, Imu
 from onboard_sim.spacecraft import Spacecraft
@@ -77,16 +78,10 @@ def test_vehicle_imu_integrates_attitude_and_delta_v() -> None:
     """Vehicle spinning at 2 deg/s about the thrust axis (+Z) with the main engine burning:
     each FSW-cycle Δθ equals the true attitude increment and the summed Δv along Z the truth
     non-gravitational Δv within the IMU error budget; gyro_rate_B_rps is Δθ/dt."""
-    class NoGravity:
-        mu_m3_s2 = 0.0
-
-        def acceleration(self, x, y, z, t_s=0.0):  # noqa: ANN001, ANN201
-            return (0.0, 0.0, 0.0)
-
     w = math.radians(2.0)
     veh = Vehicle(VehicleConfig(gravity_gradient=False, slosh=False, dry_cm_B_m=(0, 0, 0.05)),
                   (2e6, 0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0.0, 0.0, w), utc_ns(2026, 12, 13),
-                  np.random.SeedSequence(7), gravity=NoGravity())
+                  np.random.SeedSequence(7), gravity=PointMassGravity(0.0))  # free space
     veh.read_sensors(0.1)  # first sample starts the integration
     veh.command(SimpleNamespace(substep_ns=10_000_000, schedule=[], main_engine_on=True))
     dv_sum = 0.0

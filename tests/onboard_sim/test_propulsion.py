@@ -20,8 +20,8 @@ from onboard_sim.actuators import (
     ThrusterBank,
     lander_rct_layout,
 )
+from onboard_sim.dynamics import PointMassGravity
 from onboard_sim.environment import utc_ns
-from onboard_sim.frames import Vec3
 from onboard_sim.mass_properties import default_tanks, mass_properties, split_propellant
 from onboard_sim.vehicle import DEFAULT_INERTIA_B_KGM2, Vehicle, VehicleConfig
 
@@ -29,24 +29,16 @@ DT = 10_000_000
 SPECS = lander_rct_layout()
 
 
-class NoGravity:
-    """Free space, for rocket-equation checks."""
-
-    mu_m3_s2 = 0.0
-
-    def acceleration(self, x: float, y: float, z: float, t_s: float = 0.0) -> Vec3:
-        return (0.0, 0.0, 0.0)
-
-
 def _cmd(on: bool, schedule=None) -> SimpleNamespace:
     return SimpleNamespace(substep_ns=DT, schedule=schedule or [], main_engine_on=on)
 
 
 def _free_vehicle(**kw) -> Vehicle:
+    # free space (mu = 0), for rocket-equation checks
     cfg = VehicleConfig(gravity_gradient=False, **kw)
     state = (2e6, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     return Vehicle(cfg, state, utc_ns(2026, 12, 13), np.random.SeedSequence(1),
-                   gravity=NoGravity())
+                   gravity=PointMassGravity(0.0))
 
 
 def _thrust_profile(me: MainEngine, on_s: float, total_s: float) -> np.ndarray:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from onboard_sim import frames as fr
+from onboard_sim.dynamics import PointMassGravity
 from onboard_sim.environment import utc_ns
 from onboard_sim.mass_properties import default_tanks, liquid_height_m, split_propellant
 from onboard_sim.slosh import XI1, SloshModel
@@ -77,17 +78,11 @@ def test_slosh_couples_into_attitude_during_a_burn() -> None:
     point) but small (< 0.1 N m, against 1.1 N m from the CoM offset and ~10 N m RCT torques);
     after the burn the body rate differs from the same burn without slosh by > 1e-6 rad/s and
     < 5e-3 rad/s (0.1 N m for 60 s on ≈ 180 kg m² bounds it at 3e-2)."""
-    class NoGravity:
-        mu_m3_s2 = 0.0
-
-        def acceleration(self, x, y, z, t_s=0.0):  # noqa: ANN001, ANN201
-            return (0.0, 0.0, 0.0)
-
     rates = []
     for slosh in (True, False):
         veh = Vehicle(VehicleConfig(gravity_gradient=False, slosh=slosh),
                       (2e6, 0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0), utc_ns(2026, 12, 13),
-                      np.random.SeedSequence(3), gravity=NoGravity())
+                      np.random.SeedSequence(3), gravity=PointMassGravity(0.0))  # free space
         veh.command(SimpleNamespace(substep_ns=10_000_000, schedule=[], main_engine_on=True))
         peak_tau = peak_s = 0.0
         for _ in range(6000):
