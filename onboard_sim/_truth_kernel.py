@@ -55,9 +55,112 @@ PULSE_MODEL = 14
 SCHED_START = 15  # RCT schedule: time of sub-step 0, ns
 SCHED_SUB = 16    # RCT schedule: sub-step length, ns
 PEND_NEXT = 17    # main engine: index of the next pending valve change
-N_VI = 18
+MASS_UPDATES = 18  # mass-properties updates done by the burst
+N_VI = 19
 
 INT64_MAX = np.iinfo(np.int64).max
+XI1 = 1.8412
+"""First root of J1' (first antisymmetric slosh mode of an upright cylinder)."""
+
+
+@njit(cache=True)
+def mass_properties(dry_m, dry_cm, dry_J, density, radius, bottom, loads, J_out):
+    """Total mass, CoM and inertia about it (model: :func:`.mass_properties.mass_properties`).
+
+    Args:
+        dry_m: Dry mass, kg. dry_cm: (3,) dry CoM, m. dry_J: (3, 3) dry inertia, kg m².
+        density, radius: (n,) tank liquid density kg/m³ and inner radius m.
+        bottom: (n, 3) tank bottom centres, m. loads: (n,) liquid per tank, kg.
+        J_out: (3, 3) out: inertia about the CoM, body axes, kg m².
+
+    Returns:
+        (total mass kg, cx, cy, cz m).
+    """
+    n = loads.shape[0]
+    # point masses with their central inertia (xx, yy, zz, xy, xz, yz); row 0 the dry body
+    bm = np.empty(n + 1)
+    bp = np.empty((n + 1, 3))
+    bj = np.zeros((n + 1, 6))
+    bm[0] = dry_m
+    bp[0, 0], bp[0, 1], bp[0, 2] = dry_cm[0], dry_cm[1], dry_cm[2]
+    bj[0, 0], bj[0, 1], bj[0, 2] = dry_J[0, 0], dry_J[1, 1], dry_J[2, 2]
+    bj[0, 3], bj[0, 4], bj[0, 5] = dry_J[0, 1], dry_J[0, 2], dry_J[1, 2]
+    nb = 1
+    for i in range(n):
+        m = loads[i]
+        if m <= 0.0:
+            continue
+        r2 = radius[i] ** 2
+        h = m / (density[i] * math.pi * r2)
+        it = m * (3.0 * r2 + h * h) / 12.0
+        bm[nb] = m
+        bp[nb, 0], bp[nb, 1], bp[nb, 2] = bottom[i, 0], bottom[i, 1], bottom[i, 2] + 0.5 * h
+        bj[nb, 0], bj[nb, 1], bj[nb, 2] = it, it, 0.5 * m * r2
+        nb += 1
+    mt = 0.0
+    for b in range(nb):
+        mt += bm[b]
+    sx = sy = sz = 0.0
+    for b in range(nb):
+        sx += bm[b] * bp[b, 0]
+    for b in range(nb):
+        sy += bm[b] * bp[b, 1]
+    for b in range(nb):
+        sz += bm[b] * bp[b, 2]
+    cx, cy, cz = sx / mt, sy / mt, sz / mt
+    ixx = iyy = izz = ixy = ixz = iyz = 0.0
+    for b in range(nb):
+        m = bm[b]
+        dx, dy, dz = bp[b, 0] - cx, bp[b, 1] - cy, bp[b, 2] - cz
+        ixx += bj[b, 0] + m * (dy * dy + dz * dz)
+        iyy += bj[b, 1] + m * (dx * dx + dz * dz)
+        izz += bj[b, 2] + m * (dx * dx + dy * dy)
+        ixy += bj[b, 3] - m * dx * dy
+        ixz += bj[b, 4] - m * dx * dz
+        iyz += bj[b, 5] - m * dy * dz
+    J_out[0, 0], J_out[0, 1], J_out[0, 2] = ixx, ixy, ixz
+    J_out[1, 0], J_out[1, 1], J_out[1, 2] = ixy, iyy, iyz
+    J_out[2, 0], J_out[2, 1], J_out[2, 2] = ixz, iyz, izz
+    return mt, cx, cy, cz
+
+
+@njit(cache=True)
+def inv3(m, out):
+    """Inverse of the (3, 3) matrix ``m`` into ``out`` (see :func:`.frames.inv3`); False if
+    |det| < 1e-12 (``out`` untouched)."""
+    a, b, c = m[0, 0], m[0, 1], m[0, 2]
+    d, e, f = m[1, 0], m[1, 1], m[1, 2]
+    g, h, i = m[2, 0], m[2, 1], m[2, 2]
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if abs(det) < 1e-12:
+        return False
+    out[0, 0], out[0, 1], out[0, 2] = (e * i - f * h) / det, (c * h - b * i) / det, \
+        (b * f - c * e) / det
+    out[1, 0], out[1, 1], out[1, 2] = (f * g - d * i) / det, (a * i - c * g) / det, \
+        (c * d - a * f) / det
+    out[2, 0], out[2, 1], out[2, 2] = (d * h - e * g) / det, (b * g - a * h) / det, \
+        (a * e - b * d) / det
+    return True
+
+
+@njit(cache=True)
+def slosh_loads(loads, density, radius, bottom, sigma, mass, pos, kgeo, acap):
+    """Slosh mass, neutral position and frequency coefficients from the tank loads (in place;
+    model: :meth:`.slosh.SloshModel.set_loads`)."""
+    for i in range(loads.shape[0]):
+        R = radius[i]
+        m = loads[i]
+        if m <= 1e-6:
+            mass[i] = 0.0
+            kgeo[i] = 0.0
+            continue
+        h = m / (density[i] * math.pi * R ** 2)
+        th = math.tanh(XI1 * h / R)
+        mass[i] = m * 2.0 * R / (XI1 * (XI1 * XI1 - 1.0) * h) * th
+        kgeo[i] = XI1 / R * th
+        acap[i] = sigma[i] * XI1 * XI1 / (density[i] * R * R)
+        depth = R / XI1 * th
+        pos[i, 0], pos[i, 1], pos[i, 2] = bottom[i, 0], bottom[i, 1], bottom[i, 2] + h - depth
 
 
 @njit(cache=True)
@@ -353,24 +456,29 @@ def rk4_point_mass(x, y, z, u, w, s, dt_s, mu, ex, ey, ez):
 
 @njit(cache=True)
 def advance(n_max, t_ns, dt_ns, y, vs, vi, tank_kg, tank_share, J, Ji, cm, mass_update_kg,
-            sched_j, sched_f, sched_off, failed, stuck, min_on, loss, tau, force, torque, mdot,
-            pulse_t, full, me_x, me_mats, me_force, me_torque, pend_t, pend_on,
+            dry_m, dry_cm, dry_J, t_density, t_radius, t_bottom, t_sigma,
+            sched_j, sched_f, sched_off, failed, stuck, min_on, loss, tau, pos, force, torque,
+            mdot, pulse_t, full, me_x, me_mats, me_pos, me_force, me_torque, pend_t, pend_on,
             sl_mass, sl_pos, sl_kgeo, sl_acap, sl_smax, sl_zeta, sl_s, sl_v):
     """Run up to ``n_max`` physics steps of the vehicle (see :meth:`.vehicle.Vehicle.step`).
 
     Stops early, so that Python can do its part before the next step: before a step that starts
     at or after ``vi[HELD_UNTIL]`` (a new held gravity value), after a step that ends at or after
-    ``vi[CONTACT_UNTIL]`` (a contact check), after a step that makes a mass-properties update
-    due. Contact itself is not modelled here.
+    ``vi[CONTACT_UNTIL]`` (a contact check, then the mass update if due). Contact itself is not
+    modelled here. Mass-properties updates due after other steps are done here (CoM, inertia,
+    thruster and engine torque arms, slosh loads; ``vi[MASS_UPDATES]`` counts them).
 
     Args:
         y: (13,) inout truth state (r, v, q_BI, ω). vs, vi: inout scalars (module constants).
         tank_kg: (n_tanks,) inout loads, kg. tank_share: (n_tanks,) share of each kg burnt.
-        J, Ji: (3, 3) inertia and inverse. cm: (3,) CoM, structural frame, m.
+        J, Ji: (3, 3) inout inertia and inverse. cm: (3,) inout CoM, structural frame, m.
         mass_update_kg: Propellant used that makes a mass-properties update due, kg.
-        sched_j .. full: RCT schedule and model (:func:`rct_outputs`).
+        dry_m .. t_sigma: dry mass properties and tank geometry (:func:`mass_properties`).
+        sched_j .. full: RCT schedule and model (:func:`rct_outputs`); pos (n, 3) nozzle
+            positions, m; torque is inout (the arms follow the CoM).
         me_x, me_mats: main-engine response state and matrices (:func:`engine_response`).
-        me_force, me_torque: (3,) engine force and torque at full thrust, N, N m.
+        me_pos, me_force: (1, 3) engine thrust point m and force at full thrust N;
+            me_torque (1, 3) inout its torque about the CoM, N m.
         pend_t, pend_on: (p,) int64 pending valve changes (time ns, 1 open / 0 close).
         sl_*: slosh model (:func:`slosh_step`).
 
@@ -402,10 +510,10 @@ def advance(n_max, t_ns, dt_ns, y, vs, vi, tank_kg, tank_share, J, Ji, cm, mass_
                 vs[ME_THRUST] = frac * vs[ME_THRUST_N]
                 mm = frac * vs[ME_MDOT]
                 if mm:
-                    fx, fy, fz = (fx + frac * me_force[0], fy + frac * me_force[1],
-                                  fz + frac * me_force[2])
-                    tx, ty, tz = (tx + frac * me_torque[0], ty + frac * me_torque[1],
-                                  tz + frac * me_torque[2])
+                    fx, fy, fz = (fx + frac * me_force[0, 0], fy + frac * me_force[0, 1],
+                                  fz + frac * me_force[0, 2])
+                    tx, ty, tz = (tx + frac * me_torque[0, 0], ty + frac * me_torque[0, 1],
+                                  tz + frac * me_torque[0, 2])
                     md += mm
             else:
                 vs[ME_THRUST] = 0.0
@@ -478,5 +586,99 @@ def advance(n_max, t_ns, dt_ns, y, vs, vi, tank_kg, tank_share, J, Ji, cm, mass_
             break
         if (vs[UNAPPLIED] >= mass_update_kg
                 and t_ns - vi[LAST_MASS_NS] >= vi[MASS_EVERY_NS]):
-            break
+            _, cx, cy, cz = mass_properties(dry_m, dry_cm, dry_J, t_density, t_radius, t_bottom,
+                                            tank_kg, J)
+            cm[0], cm[1], cm[2] = cx, cy, cz
+            inv3(J, Ji)
+            thruster_torques(pos, cx, cy, cz, force, torque)
+            thruster_torques(me_pos, cx, cy, cz, me_force, me_torque)
+            if vi[HAS_SLOSH]:
+                slosh_loads(tank_kg, t_density, t_radius, t_bottom, t_sigma, sl_mass, sl_pos,
+                            sl_kgeo, sl_acap)
+            vs[UNAPPLIED] = 0.0
+            vi[LAST_MASS_NS] = t_ns
+            vi[MASS_UPDATES] += 1
     return steps
+
+
+# --- spherical-harmonic gravity (used by the truth, the onboard navigation and ground tools) ---
+
+
+@njit(cache=True)
+def sh_vw(x, y, z, nmax, R, a, b, cm, V, W):
+    """V̄nm, W̄nm for n ≤ nmax into V, W (flat, index n(n+1)/2 + m; see
+    :meth:`.gravity.SphericalHarmonicField.acceleration_bf`).
+
+    Args:
+        x, y, z: Body-fixed position, m. nmax: Highest degree. R: Reference radius, m.
+        a, b: Recursion coefficients (flat). cm: (nmax + 1,) sectorial coefficients.
+        V, W: Out, zeroed by the caller.
+    """
+    r2 = x * x + y * y + z * z
+    k = R / r2
+    x0, y0, z0, rho = x * k, y * k, z * k, R * k
+    V[0] = R / math.sqrt(r2)
+    for m in range(0, nmax + 1):
+        i = (m * (m + 3)) // 2  # idx(m, m)
+        if m:
+            j = i - m - 1           # idx(m − 1, m − 1)
+            vj, wj = V[j], W[j]
+            c_ = cm[m]
+            V[i] = c_ * (x0 * vj - y0 * wj)
+            W[i] = c_ * (x0 * wj + y0 * vj)
+        if m == nmax:
+            break
+        # n = m + 1 (no n − 2 term), then the three-term recursion; idx(n, m) steps by n
+        v2, w2 = V[i], W[i]
+        j = i + m + 1           # idx(m + 1, m)
+        az = a[j] * z0
+        v1 = az * v2
+        w1 = az * w2
+        V[j] = v1
+        W[j] = w1
+        for n in range(m + 2, nmax + 1):
+            j += n
+            az = a[j] * z0
+            br = b[j] * rho
+            v = az * v1 - br * v2
+            w = az * w1 - br * w2
+            V[j] = v
+            W[j] = w
+            v2, w2, v1, w1 = v1, w1, v, w
+
+
+@njit(cache=True)
+def sh_acceleration(x, y, z, nmax, R, a, b, cm, V, W, zi, zf, ti, tf, k):
+    """Acceleration of a spherical-harmonic field at body-fixed (x, y, z) m, m/s².
+
+    Args:
+        nmax, R, a, b, cm, V, W: as :func:`sh_vw` (V, W scratch of the field's size).
+        zi, zf: (nz, 2) int64 (i(n+1,m+1), i(n+1,m)) and (nz, 4) (C̄, S̄, fa, fz) zonal terms.
+        ti, tf: (nt, 3) int64 (i(n+1,m+1), i(n+1,m), i(n+1,m−1)) and (nt, 5)
+            (C̄, S̄, fa, fz, fb) tesseral terms.
+        k: GM / R², m/s².
+
+    Returns:
+        (ax, ay, az), body-fixed axes.
+    """
+    V[:] = 0.0
+    W[:] = 0.0
+    sh_vw(x, y, z, nmax, R, a, b, cm, V, W)
+    ax = ay = az = 0.0
+    for t in range(zi.shape[0]):
+        ip, i0 = zi[t, 0], zi[t, 1]
+        cnm, fa, fz = zf[t, 0], zf[t, 2], zf[t, 3]
+        az -= fz * cnm * V[i0]
+        ax -= fa * cnm * V[ip]
+        ay -= fa * cnm * W[ip]
+    bx = by = 0.0
+    for t in range(ti.shape[0]):
+        ip, i0, im = ti[t, 0], ti[t, 1], ti[t, 2]
+        cnm, snm, fa, fz, fb = tf[t, 0], tf[t, 1], tf[t, 2], tf[t, 3], tf[t, 4]
+        vp, wp, vm, wm = V[ip], W[ip], V[im], W[im]
+        az -= fz * (cnm * V[i0] + snm * W[i0])
+        bx += fb * (cnm * vm + snm * wm) - fa * (cnm * vp + snm * wp)
+        by += fb * (snm * vm - cnm * wm) - fa * (cnm * wp - snm * vp)
+    ax += 0.5 * bx
+    ay += 0.5 * by
+    return k * ax, k * ay, k * az

@@ -239,10 +239,18 @@ class ThrusterBank:
         self._substep_ns = int(substep_ns)
         inv = 1.0 / self._substep_ns
         # flattened, in the order commanded (the sums keep that order)
-        rows = [[(j, on) for j, on in step if on > 0] for step in schedule]
-        off = np.zeros(len(rows) + 1, dtype=np.int64)
-        np.cumsum([len(r) for r in rows], out=off[1:])
-        flat = np.array([p for r in rows for p in r], dtype=np.int64).reshape(-1, 2)
+        k = len(schedule)
+        if k and all(step is schedule[0] for step in schedule):
+            # a demand held over the cycle: one row repeated (the FSW's usual command)
+            row = np.array([(j, on) for j, on in schedule[0] if on > 0],
+                           dtype=np.int64).reshape(-1, 2)
+            flat = np.tile(row, (k, 1))
+            off = np.arange(k + 1, dtype=np.int64) * len(row)
+        else:
+            rows = [[(j, on) for j, on in step if on > 0] for step in schedule]
+            off = np.zeros(k + 1, dtype=np.int64)
+            np.cumsum([len(r) for r in rows], out=off[1:])
+            flat = np.array([p for r in rows for p in r], dtype=np.int64).reshape(-1, 2)
         self._sched = (np.ascontiguousarray(flat[:, 0]), np.minimum(flat[:, 1] * inv, 1.0), off)
 
     def clear_command(self) -> None:
@@ -371,10 +379,10 @@ class MainEngine:
         p = self.spec.position_B_m
         arm = (p[0] - cm_B_m[0], p[1] - cm_B_m[1], p[2] - cm_B_m[2])
         self.torque_unit_B = cross(arm, self.force_unit_B)
-        self.force_arr = np.array(self.force_unit_B, dtype=np.float64)
-        """(3,) force at full thrust, body axes, N (the compiled step's form)."""
-        self.torque_arr = np.array(self.torque_unit_B, dtype=np.float64)
-        """(3,) torque about the CoM at full thrust, N m."""
+        # the compiled step's forms, (1, 3) each: thrust point m, force N, torque N m
+        self.pos_arr = np.array([p], dtype=np.float64)
+        self.force_arr = np.array([self.force_unit_B], dtype=np.float64)
+        self.torque_arr = np.array([self.torque_unit_B], dtype=np.float64)
 
     def command(self, t_ns: int, on: bool) -> None:
         """Valve command issued at simulation time ``t_ns`` (takes effect after the latency)."""

@@ -38,6 +38,9 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
+from . import _truth_kernel as _k
 from .environment import moon_pa_from_i
 from .frames import Vec3, mat_vec
 
@@ -181,42 +184,31 @@ class SphericalHarmonicField:
                     im1 = idx(n + 1, m - 1)
                 terms.append((n, (cnm, snm, idx(n + 1, m + 1), idx(n + 1, m), im1, fa, fz, fb,
                                   m)))
-        # Split by order (m = 0 has no S̄ and no m − 1 term) so the hot loop has no branch.
-        self._zonal = [t[1][:2] + t[1][2:4] + t[1][5:7] for t in terms if t[1][8] == 0]
-        self._zonal_nc = [t[1][:2] + t[1][2:4] + t[1][5:7] for t in terms
-                          if t[1][8] == 0 and t[0] >= 1]
-        self._tess = [t[1][:8] for t in terms if t[1][8] > 0]
+        # Split by order (m = 0 has no S̄ and no m − 1 term) so the hot loop has no branch;
+        # arrays for the compiled evaluation (onboard_sim._truth_kernel.sh_acceleration).
+        def zonal(rows: list) -> tuple[np.ndarray, np.ndarray]:
+            return (np.array([(t[2], t[3]) for t in rows], dtype=np.int64).reshape(-1, 2),
+                    np.array([(t[0], t[1], t[5], t[6]) for t in rows],
+                             dtype=np.float64).reshape(-1, 4))
 
-    def _vw(self, x: float, y: float, z: float, nmax: int) -> tuple[list[float], list[float]]:
-        """V̄nm, W̄nm for n ≤ nmax (flat lists, index n(n+1)/2 + m)."""
-        r2 = x * x + y * y + z * z
-        R = self.r_ref_m
-        k = R / r2
-        x0, y0, z0, rho = x * k, y * k, z * k, R * k
-        size = self._size
-        V = [0.0] * size
-        W = [0.0] * size
-        V[0] = R / math.sqrt(r2)
-        a, b, cm = self._a, self._b, self._cm
-        for m in range(0, nmax + 1):
-            i = (m * (m + 1)) // 2 + m  # idx(m, m)
-            if m:
-                j = ((m - 1) * m) // 2 + m - 1
-                vj, wj = V[j], W[j]
-                c_ = cm[m]
-                V[i] = c_ * (x0 * vj - y0 * wj)
-                W[i] = c_ * (x0 * wj + y0 * vj)
-            # n = m + 1 (no n − 2 term), then the three-term recursion.
-            i1, i2 = i, -1
-            for n in range(m + 1, nmax + 1):
-                j = (n * (n + 1)) // 2 + m
-                if i2 < 0:
-                    V[j] = a[j] * z0 * V[i1]
-                    W[j] = a[j] * z0 * W[i1]
-                else:
-                    V[j] = a[j] * z0 * V[i1] - b[j] * rho * V[i2]
-                    W[j] = a[j] * z0 * W[i1] - b[j] * rho * W[i2]
-                i2, i1 = i1, j
+        self._zonal = zonal([t[1] for t in terms if t[1][8] == 0])
+        self._zonal_nc = zonal([t[1] for t in terms if t[1][8] == 0 and t[0] >= 1])
+        tess = [t[1] for t in terms if t[1][8] > 0]
+        self._tess = (np.array([(t[2], t[3], t[4]) for t in tess], dtype=np.int64).reshape(-1, 3),
+                      np.array([(t[0], t[1], t[5], t[6], t[7]) for t in tess],
+                               dtype=np.float64).reshape(-1, 5))
+        self._a_arr = np.array(self._a, dtype=np.float64)
+        self._b_arr = np.array(self._b, dtype=np.float64)
+        self._cm_arr = np.array(self._cm, dtype=np.float64)
+        self._V = np.zeros(self._size)
+        self._W = np.zeros(self._size)
+        self._k = self.mu_m3_s2 / (self.r_ref_m * self.r_ref_m)
+
+    def _vw(self, x: float, y: float, z: float, nmax: int) -> tuple[np.ndarray, np.ndarray]:
+        """V̄nm, W̄nm for n ≤ nmax (flat (size,) arrays, index n(n+1)/2 + m)."""
+        V, W = np.zeros(self._size), np.zeros(self._size)
+        _k.sh_vw(float(x), float(y), float(z), int(nmax), self.r_ref_m, self._a_arr, self._b_arr,
+                 self._cm_arr, V, W)
         return V, W
 
     def potential(self, x: float, y: float, z: float, central: bool = True) -> float:
@@ -229,7 +221,7 @@ class SphericalHarmonicField:
             for m in range(n + 1):
                 i = self._idx(n, m)
                 u += c[n][m] * V[i] + s[n][m] * W[i]
-        return self.mu_m3_s2 / self.r_ref_m * u
+        return float(self.mu_m3_s2 / self.r_ref_m * u)
 
     def acceleration_bf(self, x: float, y: float, z: float, central: bool = True) -> Vec3:
         """Acceleration at body-fixed (x, y, z) m, body-fixed axes, m/s².
@@ -237,22 +229,11 @@ class SphericalHarmonicField:
         Args:
             central: Include the point-mass term (C̄00); False gives only degrees ≥ 1.
         """
-        V, W = self._vw(x, y, z, self.degree + 1)
-        ax = ay = az = 0.0
-        for cnm, _snm, ip, i0, fa, fz in (self._zonal if central else self._zonal_nc):
-            az -= fz * cnm * V[i0]
-            ax -= fa * cnm * V[ip]
-            ay -= fa * cnm * W[ip]
-        bx = by = 0.0
-        for cnm, snm, ip, i0, im, fa, fz, fb in self._tess:
-            vp, wp, vm, wm = V[ip], W[ip], V[im], W[im]
-            az -= fz * (cnm * V[i0] + snm * W[i0])
-            bx += fb * (cnm * vm + snm * wm) - fa * (cnm * vp + snm * wp)
-            by += fb * (snm * vm - cnm * wm) - fa * (cnm * wp - snm * vp)
-        ax += 0.5 * bx
-        ay += 0.5 * by
-        k = self.mu_m3_s2 / (self.r_ref_m * self.r_ref_m)
-        return (k * ax, k * ay, k * az)
+        zi, zf = self._zonal if central else self._zonal_nc
+        ti, tf = self._tess
+        return _k.sh_acceleration(float(x), float(y), float(z), self.degree + 1, self.r_ref_m,
+                                  self._a_arr, self._b_arr, self._cm_arr, self._V, self._W, zi,
+                                  zf, ti, tf, self._k)
 
 
 class SphericalHarmonicGravity:

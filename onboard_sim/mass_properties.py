@@ -29,10 +29,14 @@ reference load to within 2 cm, and thruster positions are given in it.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
+from . import _truth_kernel as _k
 from .frames import Mat3, Vec3
 
 MIXTURE_RATIO = 1.65
@@ -140,30 +144,28 @@ def mass_properties(dry_mass_kg: float, dry_cm_B_m: Sequence[float],
     Returns:
         (mass kg, CoM (3,) structural frame m, inertia 3×3 about the CoM kg m², rows).
     """
-    # Collect point masses with their own central inertia, then apply the parallel-axis theorem.
-    bodies: list[tuple[float, Vec3, tuple[float, float, float, float, float, float]]] = []
-    j = dry_inertia_B_kgm2
-    bodies.append((dry_mass_kg, (dry_cm_B_m[0], dry_cm_B_m[1], dry_cm_B_m[2]),
-                   (j[0][0], j[1][1], j[2][2], j[0][1], j[0][2], j[1][2])))
-    for t, m in zip(tanks, loads_kg):
-        if m <= 0.0:
-            continue
-        h = liquid_height_m(t, m)
-        r2 = t.radius_m ** 2
-        it = m * (3.0 * r2 + h * h) / 12.0
-        bodies.append((m, (t.bottom_B_m[0], t.bottom_B_m[1], t.bottom_B_m[2] + 0.5 * h),
-                       (it, it, 0.5 * m * r2, 0.0, 0.0, 0.0)))
-    mt = sum(b[0] for b in bodies)
-    cx = sum(b[0] * b[1][0] for b in bodies) / mt
-    cy = sum(b[0] * b[1][1] for b in bodies) / mt
-    cz = sum(b[0] * b[1][2] for b in bodies) / mt
-    ixx = iyy = izz = ixy = ixz = iyz = 0.0
-    for m, (x, y, z), (jxx, jyy, jzz, jxy, jxz, jyz) in bodies:
-        dx, dy, dz = x - cx, y - cy, z - cz
-        ixx += jxx + m * (dy * dy + dz * dz)
-        iyy += jyy + m * (dx * dx + dz * dz)
-        izz += jzz + m * (dx * dx + dy * dy)
-        ixy += jxy - m * dx * dy
-        ixz += jxz - m * dx * dz
-        iyz += jyz - m * dy * dz
-    return mt, (cx, cy, cz), ((ixx, ixy, ixz), (ixy, iyy, iyz), (ixz, iyz, izz))
+    # Point masses with their own central inertia, then the parallel-axis theorem (compiled:
+    # the truth vehicle updates its mass properties inside its compiled step as well).
+    density, radius, bottom, _ = tank_arrays(tuple(tanks))
+    J = np.empty((3, 3))
+    mt, cx, cy, cz = _k.mass_properties(
+        float(dry_mass_kg), np.array(dry_cm_B_m, dtype=np.float64),
+        np.array(dry_inertia_B_kgm2, dtype=np.float64), density, radius, bottom,
+        np.array(loads_kg, dtype=np.float64).reshape(len(tanks)), J)
+    r = J.tolist()
+    return mt, (cx, cy, cz), ((r[0][0], r[0][1], r[0][2]), (r[1][0], r[1][1], r[1][2]),
+                              (r[2][0], r[2][1], r[2][2]))
+
+
+@functools.lru_cache(maxsize=64)
+def tank_arrays(tanks: tuple[TankConfig, ...]
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(density kg/m³, radius m, bottom (n, 3) m, surface tension N/m) of the tanks as arrays
+    (read-only; the compiled models' form)."""
+    out = (np.array([t.density_kg_m3 for t in tanks], dtype=np.float64),
+           np.array([t.radius_m for t in tanks], dtype=np.float64),
+           np.array([t.bottom_B_m for t in tanks], dtype=np.float64).reshape(len(tanks), 3),
+           np.array([t.surface_tension_n_m for t in tanks], dtype=np.float64))
+    for a in out:
+        a.flags.writeable = False
+    return out

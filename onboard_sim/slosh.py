@@ -43,9 +43,9 @@ import numpy as np
 
 from . import _truth_kernel as _k
 from .frames import Vec3
-from .mass_properties import TankConfig, liquid_height_m
+from .mass_properties import TankConfig, tank_arrays
 
-XI1 = 1.8412
+XI1 = _k.XI1
 """First root of J1' (first antisymmetric mode of an upright cylinder)."""
 
 
@@ -74,20 +74,9 @@ class SloshModel:
 
     def set_loads(self, loads_kg: Sequence[float]) -> None:
         """Update slosh mass, location and frequency coefficient from the tank loads (kg)."""
-        for i, (t, m) in enumerate(zip(self.tanks, loads_kg)):
-            R = t.radius_m
-            if m <= 1e-6:
-                self.mass_kg[i] = 0.0
-                self._kgeo[i] = 0.0
-                continue
-            h = liquid_height_m(t, m)
-            th = math.tanh(XI1 * h / R)
-            self.mass_kg[i] = m * 2.0 * R / (XI1 * (XI1 * XI1 - 1.0) * h) * th
-            self._kgeo[i] = XI1 / R * th
-            self._acap[i] = t.surface_tension_n_m * XI1 * XI1 / (t.density_kg_m3 * R * R)
-            depth = R / XI1 * th
-            b = t.bottom_B_m
-            self.pos_B_m[i] = (b[0], b[1], b[2] + h - depth)
+        density, radius, bottom, sigma = tank_arrays(self.tanks)
+        _k.slosh_loads(np.array(loads_kg, dtype=np.float64).reshape(len(self.tanks)), density,
+                       radius, bottom, sigma, self.mass_kg, self.pos_B_m, self._kgeo, self._acap)
 
     def arrays(self) -> tuple[np.ndarray, ...]:
         """(mass, pos, kgeo, acap, smax, zeta, s, v): the model for the compiled step."""

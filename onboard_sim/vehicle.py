@@ -1,7 +1,9 @@
 """Truth vehicle: rigid-body state, mass properties, engines, slosh, sensors and a power model.
 
-The vehicle advances in physics steps (:meth:`Vehicle.step`) and is sampled by the flight
-software once per FSW cycle (:meth:`Vehicle.read_sensors`). Nothing here reads flight-software
+The vehicle advances in physics steps (:meth:`Vehicle.step`, or :meth:`Vehicle.step_many` for
+the steps between two FSW cycles: the same result, bit for bit; the arithmetic of both is the
+compiled :mod:`onboard_sim._truth_kernel`) and is sampled by the flight software once per FSW
+cycle (:meth:`Vehicle.read_sensors`). Nothing here reads flight-software
 state: the FSW hands over thruster schedules and the main-engine valve command
 (:meth:`Vehicle.command`), the vehicle hands back sensor outputs.
 
@@ -106,6 +108,7 @@ from .mass_properties import (
     default_tanks,
     mass_properties,
     split_propellant,
+    tank_arrays,
 )
 from .sensors import (
     AccelConfig,
@@ -517,6 +520,10 @@ class Vehicle:
                             for t in self.tanks]
         """Fraction of each kilogram burnt taken from each tank."""
         self._tank_share_arr = np.array(self._tank_share, dtype=np.float64)
+        self._dry = (float(config.dry_mass_kg),
+                     np.array(config.dry_cm_B_m, dtype=np.float64),
+                     np.array(config.dry_inertia_B_kgm2, dtype=np.float64), *tank_arrays(self.tanks))
+        """Dry mass properties and tank geometry for the compiled step's mass updates."""
         self.thrusters = ThrusterBank(config.thrusters, config.cm_B_m)
         self.thrusters.pulse_model = config.rct_pulse_model
         self.main_engine = MainEngine(config.main_engine)
@@ -878,18 +885,19 @@ class Vehicle:
             me.valve_open, me.stuck_on, me.failed_off, self.config.gravity_gradient,
             sl is not None, hg is not None, hg.valid_until_ns if hg is not None else 0, until,
             self._last_mass_update_ns, self._mass_update_ns, bank.pulse_model, bank._start_ns,
-            bank._substep_ns, 0), dtype=np.int64)
+            bank._substep_ns, 0, 0), dtype=np.int64)
         y = np.array(self.y)
         tank_kg = np.array(self.tank_kg, dtype=np.float64)
         failed, stuck = bank.flags()
         sj, sf, sn = bank._sched
         slosh = sl.arrays() if sl is not None else _NO_SLOSH
+        mp = self.mass
+        cm = np.array(mp.cm_B_m, dtype=np.float64)
         taken = K.advance(
-            n, self.time_ns, dt_ns, y, vs, vi, tank_kg, self._tank_share_arr, self.mass.J,
-            self.mass.J_inv, np.array(self.mass.cm_B_m, dtype=np.float64), MASS_UPDATE_KG,
-            sj, sf, sn, failed, stuck, bank._min_on, bank._loss, bank._tau, bank._force,
-            bank._torque, bank._mdot, bank._pulse_t, bank._pulse_full, me._x, me.zoh(dt_ns),
-            me.force_arr, me.torque_arr,
+            n, self.time_ns, dt_ns, y, vs, vi, tank_kg, self._tank_share_arr, mp.J, mp.J_inv, cm,
+            MASS_UPDATE_KG, *self._dry, sj, sf, sn, failed, stuck, bank._min_on, bank._loss,
+            bank._tau, bank._pos, bank._force, bank._torque, bank._mdot, bank._pulse_t,
+            bank._pulse_full, me._x, me.zoh(dt_ns), me.pos_arr, me.force_arr, me.torque_arr,
             *(_pending_arrays(pend) if pend else _NO_PENDING), *slosh)
         self.time_ns += taken * dt_ns
         self.y = tuple(y.tolist())
@@ -913,6 +921,14 @@ class Vehicle:
         me._live, me.valve_open = bool(f[K.ME_LIVE]), bool(f[K.ME_VALVE])
         if f[K.PEND_NEXT]:
             del pend[:f[K.PEND_NEXT]]
+        if f[K.MASS_UPDATES]:  # done in the burst: J, J_inv and the arms' arrays in place
+            c = tuple(cm.tolist())
+            mp.cm_B_m = bank.cm_B_m = c
+            mp.inertia_B_kgm2 = tuple(tuple(r) for r in mp.J.tolist())  # type: ignore[assignment]
+            mp.inertia_inv = tuple(tuple(r) for r in mp.J_inv.tolist())
+            bank._torque_list = None
+            me.torque_unit_B = tuple(me.torque_arr[0].tolist())  # type: ignore[assignment]
+            self._last_mass_update_ns = f[K.LAST_MASS_NS]
         return taken
 
     def _touch(self, res: ContactResult, dt_ns: int) -> None:

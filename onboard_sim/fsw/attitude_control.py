@@ -382,11 +382,12 @@ class AttitudeController:
         n_sub, sub, res = self.n_sub, self.substep_ns, self.resolution_ns
         cyc = self.cycle_ns
         cyc_s = cyc * 1e-9
-        key0 = (self.channels[0].u, self.channels[1].u, self.channels[2].u)
+        channels = self.channels
+        key0 = (channels[0].u, channels[1].u, channels[2].u)
         switches: list[tuple[int, int, int]] = []
         for axis in range(3):
-            for t, u in self.channels[axis].advance(r[axis], cyc_s):
-                tq = int(round(t * 1e9 / res)) * res
+            for t, u in channels[axis].advance(r[axis], cyc_s):
+                tq = round(t * 1e9 / res) * res   # round() of a float is an int
                 switches.append((tq if tq < cyc else cyc, axis, u))
         self.last_switches = switches
         on_time = [0] * self.n_thr
@@ -408,21 +409,24 @@ class AttitudeController:
         acc: dict[int, list[float]] = {}
         key = list(key0)
         t0 = 0
-        bounds = [(t, a, u) for t, a, u in switches] + [(cyc, -1, 0)]
-        for t1, axis, u in bounds:
+        for t1, axis, u in switches + [(cyc, -1, 0)]:
             if t1 > t0:
+                # The interval's pieces per sub-step (index, length ns), shared by its thrusters.
+                pieces = []
+                a = t0
+                k = a // sub
+                while a < t1:
+                    edge = (k + 1) * sub
+                    b = edge if edge < t1 else t1
+                    pieces.append((k, b - a))
+                    a = b
+                    k += 1
                 for j, frac in table[(key[0], key[1], key[2])]:
                     row = acc.get(j)
                     if row is None:
                         row = acc[j] = [0.0] * n_sub
-                    a = t0
-                    k = a // sub
-                    while a < t1:
-                        edge = (k + 1) * sub
-                        b = edge if edge < t1 else t1
-                        row[k] += frac * (b - a)
-                        a = b
-                        k += 1
+                    for k, dt_ns in pieces:
+                        row[k] += frac * dt_ns
                 t0 = t1
             if axis >= 0:
                 key[axis] = u
@@ -433,10 +437,9 @@ class AttitudeController:
         after = {j for j, _ in table[(key[0], key[1], key[2])]}
         last = n_sub - 1
         for j in sorted(acc):
-            row = acc[j]
-            q = [int(round(x / res)) * res for x in row]
-            for k in range(n_sub):
-                on = q[k]
+            q = [round(x / res) * res for x in acc[j]]
+            fired = False
+            for k, on in enumerate(q):
                 if on <= 0:
                     continue
                 if on < min_on and not ((q[k - 1] > 0 if k > 0 else j in before) or
@@ -444,6 +447,8 @@ class AttitudeController:
                     continue  # an isolated sliver the valve driver cannot open for
                 steps[k].append((j, on))
                 on_time[j] += on
+                fired = True
+            if fired:
                 mask |= 1 << j
         for j, on in full:
             on_time[j] += on * n_sub

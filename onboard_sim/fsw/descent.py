@@ -61,6 +61,7 @@ CoM and inertia come from the tank model at the estimated propellant
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -169,10 +170,15 @@ class LandingTarget:
     lon_deg: float
     elevation_m: float
 
-    @property
+    @functools.cached_property
     def r_M(self) -> Vec3:
-        """Target surface point, frame M, m."""
+        """Target surface point, frame M, m (computed once: the fields are frozen)."""
         return site_vector_M(self.lat_deg, self.lon_deg, self.elevation_m)
+
+    @functools.cached_property
+    def enu_M(self) -> tuple[Vec3, Vec3, Vec3]:
+        """East, North, Up unit vectors at the target, frame M (:func:`enu_basis_M`)."""
+        return enu_basis_M(self.r_M)
 
 
 @dataclass
@@ -384,10 +390,11 @@ class ThrustManager:
         self._frac_acc = 0.0
         self._me_acc = 0.0
         self._parity = 0
+        # Axial (+Z) thrust per thruster, N (the specs are frozen: computed once).
+        self._axial_n = tuple(s.thrust_n * s.direction_B[2] for s in self.specs)
 
     def _axial(self, j: int) -> float:
-        s = self.specs[j]
-        return s.thrust_n * s.direction_B[2]
+        return self._axial_n[j]
 
     def capacities(self, inner: Sequence[int], active: Sequence[int], passive: Sequence[int]
                    ) -> tuple[float, float, float]:
@@ -1375,7 +1382,7 @@ class DescentGnc:
         nav, moon = self.nav, self.moon
         assert nav is not None and moon is not None and self.target is not None
         site = self.target.r_M
-        e, n, u = enu_basis_M(site)
+        e, n, u = self.target.enu_M
         r_M = moon.to_M(nav.r, now)
         v_rel_I = moon.velocity_rel_I(nav.r, nav.v)
         v_M = moon.to_M(v_rel_I, now)
@@ -1396,7 +1403,7 @@ class DescentGnc:
     def site_to_I(self, d_enu: Sequence[float], now: float) -> Vec3:
         """Site-ENU direction → frame I."""
         assert self.moon is not None and self.target is not None
-        e, n, u = enu_basis_M(self.target.r_M)
+        e, n, u = self.target.enu_M
         m = tuple(d_enu[0] * e[i] + d_enu[1] * n[i] + d_enu[2] * u[i] for i in range(3))
         return self.moon.to_I(m, now)
 

@@ -178,10 +178,14 @@ class FiringStats:
         if cmd.on_mask or self._open_mask:
             prev = self._open_mask
             n = 0
+            last_step = None
+            m = 0
             for step in cmd.schedule:
-                m = 0
-                for j, _ in step:
-                    m |= 1 << j
+                if step is not last_step:   # a constant cycle repeats one tuple object
+                    last_step = step
+                    m = 0
+                    for j, _ in step:
+                        m |= 1 << j
                 n += (m & ~prev).bit_count()
                 prev = m
             self._open_mask = prev
@@ -810,7 +814,9 @@ class FlightSoftware:
             events.append(("SUN_ACQUIRED", {}) if sun_valid else ("SUN_LOST", {}))
             self.sun_valid_prev = sun_valid
         # --- Δv over the previous cycle: IMU when it gives one, else commanded thrust
-        cmd_dv_B = self._commanded_dv_B(self.last_command)
+        last = self.last_command
+        last_force_B = self._commanded_force_B(last)
+        cmd_dv_B = self._commanded_dv_B(last, last_force_B)
         thrusting = seq.state is DvState.BURN or (seq.state is DvState.REV_SLEW
                                                   and seq.slew is None)
         if dv_B is not None:
@@ -820,11 +826,10 @@ class FlightSoftware:
         # --- navigation (measured Δv only while thrusting; commanded otherwise)
         sun_I = self._sun_I(t_ns)
         nav_dv_B = dv_inc_B if thrusting else cmd_dv_B
-        last = self.last_command
         quiet = not (last.on_mask or last.main_engine_on)
         desc.navigate(t_ns, est.q_BI, dth if imu is not None else None, dv_B,
                       quiet and self._quiet_prev, sensors, self.fuel_kg,
-                      self._commanded_force_B(last), last.main_engine_on)
+                      last_force_B, last.main_engine_on)
         self._quiet_prev = quiet
         if desc.nav is not None:
             # Inertial navigation (pre-descent onwards) replaces the orbit propagator.
@@ -834,7 +839,7 @@ class FlightSoftware:
                 else (0.0, 0.0, 0.0)
             self.nav.propagate(dt, (t_ns - self.period_ns) * 1e-9, dv_I)
         self.eclipse_predicted = in_moon_shadow(self.nav.r, sun_I)
-        self._update_mass(thrusting, dv_inc_B, t_ns)
+        self._update_mass(thrusting, dv_inc_B, t_ns, last_force_B)
         if self.modes.mode is Mode.DESCENT:
             self.mass_est_kg = desc.mass_kg
             if desc.mass_props_changed and desc.inertia_B_kgm2 is not None:
@@ -966,7 +971,8 @@ class FlightSoftware:
             _cut_held_thrusters(cmd, always_on, ref.cut_after_ns)
         return cmd
 
-    def _update_mass(self, thrusting: bool, dv_B: Vec3, t_ns: int) -> None:
+    def _update_mass(self, thrusting: bool, dv_B: Vec3, t_ns: int,
+                     last_force_B: Vec3 | None = None) -> None:
         # Mass from the accelerometer and the nominal thrust of the previous cycle's commands
         # (paper, Table 2: IMU for propellant mass estimation), once the thrust is steady.
         cfg = self.config
@@ -975,7 +981,8 @@ class FlightSoftware:
         steady = (seq.state is DvState.BURN and seq.t_fire_ns is not None
                   and t_ns - seq.t_fire_ns >= 5 * self.period_ns and self.dv_source == "IMU")
         if steady:
-            f = self._commanded_force_B(self.last_command)[2]
+            f = (last_force_B if last_force_B is not None
+                 else self._commanded_force_B(self.last_command))[2]
             a = dv_B[2] / self.dt_s
             if f > 0.0 and a > 0.0:
                 m = f / a
@@ -1016,10 +1023,11 @@ class FlightSoftware:
                                                       else min(1.0, off / self.period_ns))
         return (fx, fy, fz)
 
-    def _commanded_dv_B(self, cmd: ThrusterCommand) -> Vec3:
+    def _commanded_dv_B(self, cmd: ThrusterCommand, force_B: Vec3 | None = None) -> Vec3:
+        # force_B: the cycle's commanded force when already computed (:meth:`_commanded_force_B`).
         if not (cmd.on_mask or cmd.main_engine_on):
             return (0.0, 0.0, 0.0)
-        f = self._commanded_force_B(cmd)
+        f = force_B if force_B is not None else self._commanded_force_B(cmd)
         k = self.dt_s / (self.config.dry_mass_kg + self.fuel_kg)
         return (f[0] * k, f[1] * k, f[2] * k)
 
