@@ -40,6 +40,7 @@ delivered thrust at constant Isp. The response is integrated exactly over each p
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -246,12 +247,15 @@ class ThrusterBank:
                            dtype=np.int64).reshape(-1, 2)
             flat = np.tile(row, (k, 1))
             off = np.arange(k + 1, dtype=np.int64) * len(row)
+            self._sched = (np.ascontiguousarray(flat[:, 0]), np.minimum(flat[:, 1] * inv, 1.0),
+                           off)
         else:
             rows = [[(j, on) for j, on in step if on > 0] for step in schedule]
-            off = np.zeros(k + 1, dtype=np.int64)
-            np.cumsum([len(r) for r in rows], out=off[1:])
-            flat = np.array([p for r in rows for p in r], dtype=np.int64).reshape(-1, 2)
-        self._sched = (np.ascontiguousarray(flat[:, 0]), np.minimum(flat[:, 1] * inv, 1.0), off)
+            self._sched = (np.array([j for r in rows for j, _ in r], dtype=np.int64),
+                           np.minimum(np.array([on for r in rows for _, on in r],
+                                               dtype=np.float64) * inv, 1.0),
+                           np.array([0, *itertools.accumulate(len(r) for r in rows)],
+                                    dtype=np.int64))
 
     def clear_command(self) -> None:
         """Command every thruster off."""
