@@ -11,7 +11,8 @@ Paper ("Descent GNC", "Braking, Approach and Turn phases", "Terminal Descent pha
 * ``APPROACH``: D'Souza guidance (:class:`onboard_sim.fsw.guidance.DSouzaGuidance`) in the
   landing-site ENU frame (Moon-fixed, rotating: gravity passed with the Coriolis and centrifugal
   terms), target 150 m above the site at rest; thrust = mass estimate × acceleration command,
-  clipped to the thrust range; Turn gate on speed or t_go near 150 m (``TurnGate``).
+  clipped to the thrust range (the vertical demand first when saturated); Turn gate on speed or
+  t_go near 150 m (``TurnGate``).
 * ``TURN``: an East-North-Up frame is defined once at the sub-vehicle point; main engine off, the
   RCTs carry the vehicle; +Z_B is pitched to the local vertical. Ends when the attitude is
   within ``turn_done_deg``.

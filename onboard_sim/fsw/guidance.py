@@ -676,8 +676,13 @@ class DSouzaGuidance:
     2. a_req = :func:`dsouza_accel` plus ȧ·cycle_s/2 (the mean of the linear optimal profile
        over the coming cycle: without it the zero-order hold lags and t + t_go drifts by up to
        1.5e-3 in the tests, with it by < 1e-5); below ``t_go_hold_s`` the last a_req is held.
-    3. Thrust T = m̂ |a_req| clipped to [T_min, T_max]; direction kept (gnc_reference.md §1.1
-       note 5). ``accel_cmd`` = T/m̂ along the direction.
+    3. Thrust T = m̂ |a_req| clipped to [T_min, T_max]; below T_min the direction is kept
+       (gnc_reference.md §1.1 note 5). Above T_max the vertical demand (along −g) is met first
+       and the horizontal demand gets what is left, in its own direction: scaling the whole
+       vector down gives up height, and an Approach entered with too little thrust margin
+       (a weak engine, a heavy vehicle) then flies into the ground short of the site instead
+       of recovering as the mass falls (the descent Monte Carlo's crashes). ``accel_cmd`` =
+       T/m̂ along the direction.
 
     Args:
         config: Guidance configuration.
@@ -809,6 +814,27 @@ class DSouzaGuidance:
         t_req = m * a_mag
         thrust = min(max(t_req, cfg.thrust_min_n), cfg.thrust_max_n)
         saturated = thrust != t_req
+        if t_req > cfg.thrust_max_n and a_mag > 0.0:
+            # Saturated: the vertical demand first, what is left horizontally (scaling the whole
+            # vector down would give up height, and a guidance that cannot brake in time would
+            # fly into the ground instead of landing long).
+            gm = math.sqrt(_dot(g, g))
+            if gm > 0.0:
+                up = (-g[0] / gm, -g[1] / gm, -g[2] / gm)
+                a_max = cfg.thrust_max_n / m
+                a_up = _dot(a_req, up)
+                h = (a_req[0] - a_up * up[0], a_req[1] - a_up * up[1], a_req[2] - a_up * up[2])
+                hm = math.sqrt(_dot(h, h))
+                if a_up >= a_max or hm == 0.0:
+                    a_cmd = (a_max * up[0], a_max * up[1], a_max * up[2])
+                else:
+                    kh = math.sqrt(a_max * a_max - max(a_up, 0.0) ** 2) / hm
+                    au = max(a_up, 0.0)
+                    a_cmd = (au * up[0] + kh * h[0], au * up[1] + kh * h[1],
+                             au * up[2] + kh * h[2])
+                n = math.sqrt(_dot(a_cmd, a_cmd))
+                d = (a_cmd[0] / n, a_cmd[1] / n, a_cmd[2] / n)
+                self._dir_last = d
         k = thrust / m
         return GuidanceOutput(
             accel_cmd=(k * d[0], k * d[1], k * d[2]),

@@ -395,7 +395,7 @@ def test_envelope_default_is_main_engine_plus_eight_rcts():
     assert (cfg.thrust_min_n, cfg.thrust_max_n) == (460.0, 636.0)
 
 
-def test_thrust_is_mass_times_accel_and_clipped_keeping_direction():
+def test_thrust_is_mass_times_accel_and_clipped_vertical_first():
     r, v = SINGLE_ROOT
     t_go = dsouza_tgo(r, v, G_FLAT, gamma=0.1)
     a_req = dsouza_accel(r, v, G_FLAT, t_go)
@@ -417,16 +417,44 @@ def test_thrust_is_mass_times_accel_and_clipped_keeping_direction():
     assert out.thrust_dir_unit == pytest.approx(u, rel=1e-12)
     # a = T/m: twice the mass, twice the thrust.
     assert step(600.0, 0.0, 1e6).thrust_cmd_n == pytest.approx(2 * out.thrust_cmd_n, rel=1e-12)
-    # Above T_max: clipped, same direction, delivered acceleration T_max / m.
-    hi = step(300.0, 0.0, 0.5 * out.thrust_cmd_n)
-    assert hi.saturated and hi.thrust_cmd_n == 0.5 * out.thrust_cmd_n
-    assert hi.thrust_dir_unit == pytest.approx(u, rel=1e-12)
-    assert _norm(hi.accel_cmd) == pytest.approx(hi.thrust_cmd_n / 300.0, rel=1e-12)
+    # Above T_max: T_max, delivered acceleration T_max / m, the vertical demand first (it fits
+    # here), the rest along the demanded horizontal direction.
+    hi = step(300.0, 0.0, 0.97 * out.thrust_cmd_n)
+    assert hi.saturated and hi.thrust_cmd_n == 0.97 * out.thrust_cmd_n
+    a_max = hi.thrust_cmd_n / 300.0
+    assert _norm(hi.accel_cmd) == pytest.approx(a_max, rel=1e-12)
     assert hi.accel_req == pytest.approx(a_req, rel=1e-12)
+    assert 0.0 < a_req[2] < a_max
+    assert hi.accel_cmd[2] == pytest.approx(a_req[2], rel=1e-12)
+    h_req, h_cmd = a_req[:2], hi.accel_cmd[:2]
+    assert math.hypot(*h_cmd) == pytest.approx(math.sqrt(a_max**2 - a_req[2] ** 2), rel=1e-12)
+    assert h_cmd[0] * h_req[1] - h_cmd[1] * h_req[0] == pytest.approx(0.0, abs=1e-12)
+    assert h_cmd[0] * h_req[0] + h_cmd[1] * h_req[1] > 0.0
+    assert hi.thrust_dir_unit == pytest.approx(tuple(x / a_max for x in hi.accel_cmd),
+                                               rel=1e-12)
+    # Not even the vertical demand fits: all of T_max straight up.
+    top = step(300.0, 0.0, 0.5 * 300.0 * a_req[2])
+    assert top.thrust_dir_unit == pytest.approx((0.0, 0.0, 1.0), abs=1e-12)
     # Below T_min (main engine steadily on): raised to T_min.
     lo = step(300.0, 2 * out.thrust_cmd_n, 1e6)
     assert lo.saturated and lo.thrust_cmd_n == 2 * out.thrust_cmd_n
     assert _norm(lo.accel_cmd) == pytest.approx(2 * a_mag, rel=1e-12)
+
+
+def test_saturated_approach_keeps_its_height_and_reaches_the_turn_gate():
+    """150 km out at 9 km, 800 m/s, 357 kg, flat gravity, T_max 860 N: the law asks for more
+    than T_max for most of the flight. Meeting the vertical demand first, the closed loop never
+    descends below the 150 m target height and reaches the Turn gate within 5 m of the target at
+    ≤ 2 m/s. (Scaling the whole demand down instead, as before, gave up height: the same case
+    hit the 100 m floor 11 km short at 223 m/s: the Monte Carlo's two crashes in 83 runs.)"""
+    g = DSouzaGuidance(DSouzaConfig(thrust_max_n=860.0))
+    r, v, _m, hist = _fly(g, (0.0, -150_000.0, 9_000.0), (0.0, 800.0, -20.0), _flat, 357.0,
+                          use_gate=True, t_max=2000.0)
+    saturated = sum(1 for h in hist if h[1] is not None and h[1].saturated)
+    assert saturated > 0.6 * len(hist)
+    assert min(h[2][2] for h in hist) >= 150.0 - 1.0
+    assert _norm(_sub(r, (0.0, 0.0, 150.0))) < 5.0
+    assert _norm(v) <= 2.0 + 1e-9
 
 
 def test_tgo_freezes_below_threshold_counts_down_and_holds_the_last_command():
