@@ -208,12 +208,16 @@ def test_camera_pipeline_lands_on_the_backup_camera_with_one_slrf_failed(camera_
 
 
 def test_a_failed_slrf_is_left_out_of_the_trn_plane(camera_td) -> None:
-    """With SLRF 3 failed, three SLRFs make the plane (``slrf_valid_count`` 3 once acquired),
-    and the terminal filter's pad clearance follows the truth within 0.3 m above 2 m."""
+    """With SLRF 3 failed, at most three SLRFs make the plane (``slrf_valid_count`` ≤ 3), all
+    three once the slant ranges are well inside the 100 m range (below 80 m; near acquisition
+    a canted beam over a dip can be beyond it), and the terminal filter's pad clearance follows
+    the truth within 0.3 m above 2 m."""
     _, _, tms, _ = camera_td
     acq = [t for t in tms if t["descent_phase"] in ("TERMINAL", "VERTICAL")
            and math.isfinite(t["tdd_alt_m"]) and t["slrf_valid_count"] > 0]
-    assert acq and all(t["slrf_valid_count"] == 3 for t in acq)
+    assert acq and all(t["slrf_valid_count"] <= 3 for t in acq)
+    low = [t for t in acq if t["alt_truth"] < 80.0]
+    assert low and all(t["slrf_valid_count"] == 3 for t in low)
     # truth CoM height above the terrain minus the pads' depth below the CoM (~1.3 m)
     err = [abs(t["tdd_alt_m"] - (t["alt_truth"] - 1.3)) for t in acq if t["tdd_alt_m"] > 2.0]
     assert err and float(np.median(err)) < 0.3
