@@ -555,7 +555,6 @@ def advance(n_max, t_ns, dt_ns, y, vs, vi, tank_kg, tank_share, J, Ji, cm, mass_
             g0, g1, g2 = gravity_gradient(y[0], y[1], y[2], qw, qx, qy, qz, vs[MU], J)
             tx, ty, tz = tx + g0, ty + g1, tz + g2
         w0x, w0y, w0z = y[10], y[11], y[12]
-        t_s = t_ns * 1e-9  # noqa: F841  (point-mass gravity does not depend on time)
         y[0], y[1], y[2], y[3], y[4], y[5] = rk4_point_mass(
             y[0], y[1], y[2], y[3], y[4], y[5], dt, vs[MU], a0, a1, a2)
         y[6], y[7], y[8], y[9], y[10], y[11], y[12] = rk4_rotational(
