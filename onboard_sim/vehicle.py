@@ -520,9 +520,9 @@ class Vehicle:
                             for t in self.tanks]
         """Fraction of each kilogram burnt taken from each tank."""
         self._tank_share_arr = np.array(self._tank_share, dtype=np.float64)
-        self._dry = (float(config.dry_mass_kg),
-                     np.array(config.dry_cm_B_m, dtype=np.float64),
-                     np.array(config.dry_inertia_B_kgm2, dtype=np.float64), *tank_arrays(self.tanks))
+        self._dry = (float(config.dry_mass_kg), np.array(config.dry_cm_B_m, dtype=np.float64),
+                     np.array(config.dry_inertia_B_kgm2, dtype=np.float64),
+                     *tank_arrays(self.tanks))
         """Dry mass properties and tank geometry for the compiled step's mass updates."""
         self.thrusters = ThrusterBank(config.thrusters, config.cm_B_m)
         self.thrusters.pulse_model = config.rct_pulse_model
