@@ -41,12 +41,17 @@ PLAN_VEHICLE = Vehicle(main_thrust_n=460.0, main_isp_s=315.0, rct_thrust_n=20.62
 """Propulsion the braking plan may use: the 460 N main engine plus all 16 inner-ring RCTs
 modulated up to 330 N together (460..790 N; onboard the FSW accepts up to 810 N and keeps the
 rest for attitude control)."""
-PLAN_ENTRY = ApproachEntry(alt_m=7_000.0, v_h_mps=900.0, v_r_mps=-20.0)
-"""Approach entry the braking plan targets (altitude above the mean sphere)."""
-PDI_BEFORE_PERILUNE_S = 60.0
+PLAN_ENTRY = ApproachEntry(alt_m=7_000.0, v_h_mps=870.0, v_r_mps=-20.0)
+"""Approach entry the braking plan targets (altitude above the mean sphere). 870 m/s, not
+900: with PDI :data:`PDI_BEFORE_PERILUNE_S` before the perilune the D'Souza law asks 99 % of
+T_max at Approach entry in the nominal case and 112 % with the main engine 3 % weak and the
+heaviest vehicle (455 kg), which the saturated guidance still flies to the target; 900 m/s
+from 60 s asked 113 % nominal and 127 % there, and such runs sank to the Turn floor short of
+the site (docs/montecarlo.md)."""
+PDI_BEFORE_PERILUNE_S = 70.0
 """PDI is this long before the perilune, s: the site lies about 100 km beyond the reach of a
-Braking started at the perilune, and an earlier PDI brings the Approach entry to ≈ 150 km
-from the site as the paper flies it."""
+Braking started at the perilune; an earlier PDI gives the Approach the distance to brake from
+:data:`PLAN_ENTRY` within the thrust (≈ 200 km, ≈ 500 s)."""
 ALL_PREDESCENT_STEPS = 0x1FF
 """``predescent_steps`` bits 0..8 (every step before arming, onboard ``PredescentStep``)."""
 

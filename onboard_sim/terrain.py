@@ -74,6 +74,13 @@ step in height at a patch edge is found by the ray cast, but not guaranteed to b
 crossing). The boulders' steep flanks make the 5 cm level's slope bound large (tan ≈ 30): the
 march then relies on the local tile bounds there.
 
+Compiled core (:mod:`onboard_sim._terrain_kernel`, numba): a :class:`Terrain` packs its grid
+patches into two flat arrays at construction (the patches then read their heights from them);
+``_height_u``, ``_local_slope`` and :meth:`Terrain.ray_range_M` run compiled, bit for bit the
+arithmetic of the Python they replaced (:meth:`GridPatch.h`, :meth:`GridPatch.local_slope`
+and ``Terrain._ray_range_py`` state it). A subclass with its own height model
+(:class:`PlaneTerrain`) is marched by ``_ray_range_py`` on its own ``_height_u``.
+
 Onboard terrain model (:meth:`Terrain.coarse_copy`, :func:`onboard_terrain_model`): the truth
 sampled at the nodes of one strip-aligned grid (default 500 m), values rounded to float32, as
 an uplinked DEM would be; :meth:`Terrain.crc32` checksums its packed bytes (layout in
@@ -96,6 +103,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _terrain_kernel as _tk
 from ._terrain_synth import Dtm, SynthConfig, SynthResult, load_or_build, read_dtm
 from .environment import R_MOON_M, moon_pa_from_i
 from .frames import Mat3, Vec3, cross, dcm_to_q, q_from_rotvec, q_to_dcm, q_to_rotvec, unit
@@ -275,8 +283,15 @@ def _mtv(m: Sequence[Sequence[float]], v: Sequence[float]) -> Vec3:
 
 
 def _mm(a: Sequence[Sequence[float]], b: Sequence[Sequence[float]]) -> Mat3:
-    return tuple(tuple(a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j]
-                       for j in range(3)) for i in range(3))  # type: ignore[return-value]
+    # unrolled (MoonFrame.pa_from_i calls it every physics step); same sums, same order
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = b
+    return ((a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21,
+             a00 * b02 + a01 * b12 + a02 * b22),
+            (a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21,
+             a10 * b02 + a11 * b12 + a12 * b22),
+            (a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21,
+             a20 * b02 + a21 * b12 + a22 * b22))
 
 
 def _mmt(a: Sequence[Sequence[float]], b: Sequence[Sequence[float]]) -> Mat3:
@@ -424,8 +439,29 @@ class GridPatch:
             self.centre_e_m, self.centre_n_m)
         """Largest map distance from the site of any node, m."""
 
+    def __getstate__(self) -> dict:
+        # memoryviews do not pickle: ship the arrays (the heights once), rebuild the views.
+        state = dict(self.__dict__)
+        del state["_mv"]
+        state["_block"] = np.frombuffer(self._block, dtype=np.float64).copy()
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.values.setflags(write=False)
+        self._mv = memoryview(self.values.reshape(-1))
+        self._block = memoryview(state["_block"])
+
+    def _share_values(self, values: np.ndarray) -> None:
+        """Use ``values`` (equal to :attr:`values`, read-only: a view into a terrain's packed
+        arrays) instead of this patch's own copy, which is then freed."""
+        assert values.shape == self.values.shape and not values.flags.writeable
+        self.values = values
+        self._mv = memoryview(values.reshape(-1))
+
     def h(self, e: float, n: float) -> float:
-        """Offset at map coordinates (e, n), m (0 outside the grid)."""
+        """Offset at map coordinates (e, n), m (0 outside the grid; the compiled twin the
+        terrain uses is :func:`._terrain_kernel.patch_h`)."""
         de, dn = e - self.centre_e_m, n - self.centre_n_m
         fx = (de * self._sa + dn * self._ca - self.x0_m) * self._inv
         fy = (de * self._ca - dn * self._sa - self.y0_m) * self._inv
@@ -441,7 +477,8 @@ class GridPatch:
         return lo + (c + (d - c) * tx - lo) * ty
 
     def local_slope(self, e: float, n: float) -> tuple[float, float]:
-        """Slope bound valid within a map distance of (e, n), for the ray march.
+        """Slope bound valid within a map distance of (e, n), for the ray march (compiled
+        twin: :func:`._terrain_kernel.patch_local_slope`).
 
         Returns:
             (tan bound, distance m): the gradient of this patch stays below the bound within
@@ -548,11 +585,37 @@ class Terrain:
         """The site levels as generated (:mod:`onboard_sim._terrain_synth`), else None."""
         self.dtm: Dtm | None = None
         """The user DTM this terrain was loaded from (:func:`load_dtm`), else None."""
+        self._pack()
+
+    def _pack(self) -> None:
+        # The compiled height lookup and ray cast (:mod:`._terrain_kernel`) read the patches
+        # from two flat arrays; the patches then use views into them (no second copy).
+        kf, k32, views = _tk.pack(self._e0, self._rho, self._U, self._E, self._N,
+                                  self._cos_hz, self.patches, self._stretch)
+        for p, v in zip(self.patches, views):
+            p._share_values(v)
+        self._kf, self._k32 = kf, k32
+        # A subclass with its own height model (PlaneTerrain) takes the Python ray march.
+        # (One that overrides ``_h_map`` must override ``_height_u`` too.)
+        c = type(self)
+        self._compiled = (c._height_u is Terrain._height_u and c._h_map is Terrain._h_map
+                          and c._local_slope is Terrain._local_slope
+                          and c._clearance is Terrain._clearance)
 
     def __deepcopy__(self, memo: dict) -> "Terrain":
         # The truth terrain is immutable (read-only height arrays): copies of a vehicle or a
         # spacecraft (Monte Carlo, checkpoints) share it instead of copying ~250 MB.
         return self
+
+    def __getstate__(self) -> dict:
+        # The packed arrays repeat the patches' data: a pickle carries the patches only.
+        state = dict(self.__dict__)
+        del state["_kf"], state["_k32"], state["_compiled"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._pack()
 
     # --- heights ---------------------------------------------------------------------------
 
@@ -577,15 +640,10 @@ class Terrain:
         return h
 
     def _height_u(self, ux: float, uy: float, uz: float) -> float:
-        """Height over the unit direction u (frame M), m."""
-        U = self._U
-        du = ux * U[0] + uy * U[1] + uz * U[2]
-        if du < self._cos_hz:
-            return self._e0
-        E, N = self._E, self._N
-        k = self._rho / du
-        return self._h_map(k * (ux * E[0] + uy * E[1] + uz * E[2]),
-                           k * (ux * N[0] + uy * N[1] + uz * N[2]))
+        """Height over the unit direction u (frame M), m: the map point of u (gnomonic, the
+        site's surface radius), ``_h_map`` there; within ``horizon_deg`` of the site only
+        (compiled: :func:`._terrain_kernel.height_u`)."""
+        return _tk.height_u(self._kf, self._k32, ux, uy, uz)
 
     def height_at_M(self, r_M: Sequence[float]) -> float:
         """Height of the surface under (radially) a Moon-fixed point, m above the sphere."""
@@ -607,22 +665,11 @@ class Terrain:
 
     def _local_slope(self, ux: float, uy: float, uz: float) -> tuple[float, float]:
         """(slope bound per metre of arc on the site sphere, map distance it holds for) near
-        the unit direction u; the march's local Lipschitz data."""
-        U = self._U
-        du = ux * U[0] + uy * U[1] + uz * U[2]
-        if du < self._cos_hz:
-            return self.tan_slope_max, math.inf
-        E, N = self._E, self._N
-        k = self._rho / du
-        e = k * (ux * E[0] + uy * E[1] + uz * E[2])
-        n = k * (ux * N[0] + uy * N[1] + uz * N[2])
-        ts, cap = 0.0, math.inf
-        for p, st in zip(self.patches, self._stretch):
-            t, c = p.local_slope(e, n)
-            ts += t * st
-            if c < cap:
-                cap = c
-        return ts, cap
+        the unit direction u; the march's local Lipschitz data: the sum over the patches of
+        :meth:`GridPatch.local_slope` at the map point of u times each patch's gnomonic
+        stretch, and the least of their distances (compiled:
+        :func:`._terrain_kernel.local_slope`)."""
+        return _tk.local_slope(self._kf, ux, uy, uz, self.tan_slope_max)
 
     def slope_deg(self, east_m: float, north_m: float, baseline_m: float = 2.0) -> float:
         """Surface slope from the local horizontal at map coordinates, deg (central
@@ -740,6 +787,19 @@ class Terrain:
             Range, m (0.0 when the origin is under the surface), or None when the ray does not
             meet the surface within ``max_range_m``.
         """
+        if self._compiled:
+            r = _tk.ray_range(self._kf, self._k32, float(origin_M[0]), float(origin_M[1]),
+                              float(origin_M[2]), float(dir_M[0]), float(dir_M[1]),
+                              float(dir_M[2]), float(max_range_m), float(tol_m),
+                              self.tan_slope_max, self.min_height_m)
+            return None if r == _tk.NO_HIT else r
+        return self._ray_range_py(origin_M, dir_M, max_range_m, tol_m)
+
+    def _ray_range_py(self, origin_M: Sequence[float], dir_M: Sequence[float],
+                      max_range_m: float, tol_m: float = 1e-5) -> float | None:
+        """:meth:`ray_range_M` in Python, on the height model of ``_clearance`` and
+        ``_local_slope`` (subclasses with their own, e.g. :class:`PlaneTerrain`; the statement
+        of :func:`._terrain_kernel.ray_range`)."""
         # Python floats: numpy scalars would make every operation below several times slower.
         dx, dy, dz = float(dir_M[0]), float(dir_M[1]), float(dir_M[2])
         dn = math.sqrt(dx * dx + dy * dy + dz * dz)

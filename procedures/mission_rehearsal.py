@@ -18,10 +18,10 @@ HEADER = {
     "scenario": "lunar-orbit",
 }
 
-PDI_RANGE_TO_SITE_KM = 910.0
+PDI_RANGE_TO_SITE_KM = 924.0
 """Ground range from the PDI point to the landing site, km: the S4 descent orbit's own
-geometry (PDI 60 s before its perilune, the ``pdi`` checkpoint: 910.4 km), Braking's ≈ 710 km
-plus the Approach's ≈ 200 km. A DOI burnt later than the node moves the perilune downrange; PDI
+geometry (PDI 70 s before its perilune, the ``pdi`` checkpoint: 923.7 km), Braking's ≈ 712 km
+plus the Approach's ≈ 212 km. A DOI burnt later than the node moves the perilune downrange; PDI
 keeps its distance from the site."""
 
 

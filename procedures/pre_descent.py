@@ -155,7 +155,8 @@ def main(seed: int = 0, od_before_pdi_s: float = 600.0,
         od_before_pdi_s: The OD state is taken this long before PDI, onboard s (the sequence
             waits for it if the procedure starts earlier; paper: about 10 minutes).
         pdi_range_to_site_km: Place PDI at this ground range from the landing site (None: the
-            planner's default, 60 s before the perilune, right for the S4 orbit).
+            planner's default ``PDI_BEFORE_PERILUNE_S``, 70 s before the perilune, right for the
+            S4 orbit).
         min_propellant_kg: Propellant needed on board to start, kg (the descent uses ~231 kg).
 
     Returns:

@@ -16,6 +16,7 @@ import time
 import numpy as np
 import pytest
 
+from groundops.predescent import PDI_BEFORE_PERILUNE_S
 from onboard_sim.scenarios import build_scenario
 from tests.conftest import wait_for
 
@@ -68,7 +69,8 @@ def test_predescent_sequence_and_descent_over_http(rehearsal):
             with rehearsal.client("cond") as cond:
                 assert cond.post("/api/simctl", json={"op": "speed", "factor": 10}).json()["ok"]
                 assert cond.post("/api/simctl", json={"op": "resume"}).json()["ok"]
-            assert (plan["perilune_obt_ns"] - plan["pdi_obt_ns"]) / 1e9 == pytest.approx(60.0)
+            assert (plan["perilune_obt_ns"] - plan["pdi_obt_ns"]) / 1e9 == pytest.approx(
+                PDI_BEFORE_PERILUNE_S)
             names = [cmd["name"] for cmd in plan["commands"]]
             assert names[0] == "NAV_LOAD_OD" and names[-2:] == ["DESCENT_ARM", "DESCENT_ENTER"]
             last_done_obt = _obt_ns(fd1)

@@ -9,14 +9,20 @@ sequence flown by the ground's plan, then the descent (≈ 8 s more per run).
 Dispersions (paper, "Monte Carlo runs for landing dispersion"; all from the run's seed):
 
 * truth position and velocity: Gaussian in RIC axes with the given 3σ (default 3 × the paper's
-  OD 1σ); the navigation keeps its estimate, so this is the initial navigation error;
+  OD 1σ); the navigation keeps its estimate, so this is the initial navigation error (the
+  checkpoint is built with a perfect OD, so it is all of it). Start ``pre-descent``: the
+  dispersion of the initial state, and the OD state uplinked is that run's truth plus its own
+  draw of the paper's OD errors;
 * attitude (truth and estimate rotated together: a control transient, not a knowledge error)
   and body rates: uniform per axis;
 * descent-start mass: truth propellant uniform between the bounds (the onboard book-keeping
   keeps the nominal, as a gauging error would);
 * main-engine and per-RCT thrust scale factors (Gaussian, 3σ given), specific-impulse scale
   (mixture-ratio error, Gaussian);
-* IMU misalignment and scale factors re-drawn (3σ given), LLRF boresights tilted (3σ given).
+* IMU misalignment and scale factors re-drawn (3σ given), LLRF boresights tilted (3σ given);
+* (``sensor_draws_per_run``, default on) the run's own sensor realisation: attitude-knowledge
+  and gyro-bias errors from the estimator's covariance, IMU constant biases, every sensor's
+  noise stream (:func:`redraw_sensors`).
 
 Success criteria (configurable): propellant and altitude at the end of the Approach above
 thresholds, touchdown vertical and lateral speed and body rate below thresholds, miss distance
@@ -74,6 +80,7 @@ class Dispersions:
     imu_misalignment_3sigma_urad: float = 300.0
     imu_scale_factor_3sigma_ppm: float = 300.0
     llrf_misalignment_3sigma_deg: float = 0.3
+    sensor_draws_per_run: bool = True
 
 
 @dataclass(frozen=True)
@@ -170,13 +177,23 @@ _CHECKPOINTS: dict[tuple[str, int], Any] = {}
 
 
 def checkpoint(start: str, seed: int) -> Any:
-    """The nominal spacecraft a run starts from (built once per process)."""
+    """The nominal spacecraft a run starts from (built once per process).
+
+    Built with a perfect OD state (the scenario's own OD error draw is dropped): the runs'
+    dispersions carry all of the OD error, so the landings scatter about the target and not
+    about one shared OD error.
+    """
     key = (start, seed)
     sc = _CHECKPOINTS.get(key)
     if sc is None:
+        from onboard_sim.scenarios import build_scenario
         from onboard_sim.spacecraft import Spacecraft
 
-        sc = Spacecraft("pdi" if start == "descent" else "pre-descent", seed)
+        scen_seq, _ = np.random.SeedSequence(int(seed)).spawn(2)
+        init = build_scenario("pdi" if start == "descent" else "pre-descent",
+                              np.random.Generator(np.random.PCG64(scen_seq)))
+        init = replace(init, extras={**init.extras, "od_seed": None})
+        sc = Spacecraft.from_init(init, seed)
         _CHECKPOINTS[key] = sc
     return sc
 
@@ -203,7 +220,8 @@ def disperse(sc: Any, rng: np.random.Generator, d: Dispersions) -> dict[str, Any
     """Apply one draw of the dispersions to a spacecraft copy; returns the draw (inputs row).
 
     Draw order (fixed, so runs repeat): position (3), velocity (3), attitude (3), rate (3), mass
-    (1), main thrust (1), RCT thrusts (16), Isp (1), IMU gyro (9), IMU accel (9), LLRF (2 × 3).
+    (1), main thrust (1), RCT thrusts (16), Isp (1), IMU gyro (9), IMU accel (9), LLRF (2 × 3),
+    then the seed of the run's sensor realisation (1, :func:`redraw_sensors`).
     """
     from onboard_sim.actuators import MainEngine, ThrusterBank
     from onboard_sim.frames import q_from_rotvec, q_mul
@@ -265,11 +283,70 @@ def disperse(sc: Any, rng: np.random.Generator, d: Dispersions) -> dict[str, Any
         b = rot @ np.array(u._b_B)
         u._b_B = tuple(float(x) for x in b / np.linalg.norm(b))
         llrf_tilt.append(math.degrees(math.acos(min(1.0, float(np.trace(rot) - 1.0) / 2.0))))
-    return {"dr_ric_m": [float(x) for x in dp], "dv_ric_mps": [float(x) for x in dv],
-            "att_deg": [math.degrees(float(x)) for x in att],
-            "rate_dps": [math.degrees(float(x)) for x in rate], "mass_kg": mass,
-            "main_thrust_k": k_me, "rct_thrust_k_min": float(k_rct.min()),
-            "rct_thrust_k_max": float(k_rct.max()), "isp_k": k_isp, "llrf_tilt_deg": llrf_tilt}
+    row = {"dr_ric_m": [float(x) for x in dp], "dv_ric_mps": [float(x) for x in dv],
+           "att_deg": [math.degrees(float(x)) for x in att],
+           "rate_dps": [math.degrees(float(x)) for x in rate], "mass_kg": mass,
+           "main_thrust_k": k_me, "rct_thrust_k_min": float(k_rct.min()),
+           "rct_thrust_k_max": float(k_rct.max()), "isp_k": k_isp, "llrf_tilt_deg": llrf_tilt}
+    if d.sensor_draws_per_run:
+        row.update(redraw_sensors(sc, np.random.SeedSequence(int(rng.integers(2 ** 62)))))
+    return row
+
+
+def redraw_sensors(sc: Any, seq: np.random.SeedSequence) -> dict[str, Any]:
+    """Give a checkpoint copy its own sensor realisation (else every run shares the
+    checkpoint's one, and its errors land every run on the same offset):
+
+    * the attitude estimate's knowledge error and gyro-bias error, drawn from the estimator's
+      own 6 × 6 covariance at the checkpoint (SSU updates are off by then, so this error stays
+      for the whole descent and tilts every Δv the navigation integrates);
+    * the IMU's constant gyro and accelerometer biases (the coast calibration's estimate moves
+      with the accelerometer bias, so its residual error is kept);
+    * every sensor's noise stream (IMU, with its Gauss-Markov biases, CASS, SSU, LLRFs, SLRFs);
+      the descent-camera model rebuilt from a stream of its own (its constant bias re-drawn).
+
+    Returns:
+        The knowledge errors drawn (inputs row): ``att_knowledge_urad`` (3,) body axes, µrad;
+        ``gyro_bias_error_dph`` (3,) estimate − truth, deg/h.
+    """
+    from onboard_sim.frames import q_from_rotvec, q_mul
+    from onboard_sim.sensors import G_MPS2
+    from onboard_sim.vehicle import DescentCamera
+
+    veh, est = sc.vehicle, sc.fsw.estimator
+    s_imu, s_knw, s_cass, s_star, s_llrf, s_slrf, s_cam = seq.spawn(7)
+    gen = lambda ss: np.random.Generator(np.random.PCG64(ss))  # noqa: E731
+    imu = veh.imu
+    g = gen(s_imu)
+    deg_h, ug = math.radians(1.0) / 3600.0, 1e-6 * G_MPS2
+    b = g.standard_normal(6)
+    old_ba = imu.accel_bias_B_mps2
+    imu.gyro_bias_B_rps = tuple(float(x) * imu.gyro_config.bias_sigma_deg_h * deg_h
+                                for x in b[:3])
+    imu.accel_bias_B_mps2 = tuple(float(x) * imu.accel_config.bias_sigma_ug * ug for x in b[3:])
+    imu.rng = g
+    cal = sc.fsw.descent.calib
+    cal._mean = [m + (n - o) for m, n, o in zip(cal._mean, imu.accel_bias_B_mps2, old_ba)]
+    P = np.zeros((6, 6))
+    P[:3, :3] = np.reshape(est.P_tt, (3, 3))
+    P[:3, 3:] = np.reshape(est.P_tb, (3, 3))
+    P[3:, :3] = P[:3, 3:].T
+    P[3:, 3:] = np.reshape(est.P_bb, (3, 3))
+    x = np.linalg.cholesky(0.5 * (P + P.T)) @ gen(s_knw).standard_normal(6)
+    est.q_BI = q_mul(tuple(veh.y[6:10]), q_from_rotvec(tuple(float(v) for v in x[:3])))
+    true_bias = [a + c for a, c in zip(imu.gyro_bias_B_rps, imu.gyro_gm_B_rps)]
+    est.bias_B_rps = tuple(tb + float(v) for tb, v in zip(true_bias, x[3:]))
+    veh.cass.rng, veh.star.rng = gen(s_cass), gen(s_star)
+    for unit, ss in zip(veh.llrfs or (), s_llrf.spawn(2)):
+        unit.rng = gen(ss)
+    for unit, ss in zip(veh.slrfs or (), s_slrf.spawn(4)):
+        unit.rng = gen(ss)
+    if veh.camera is not None:
+        failed = veh.camera.failed
+        veh.camera = DescentCamera(veh.camera.config, veh.terrain, gen(s_cam))
+        veh.camera.failed = failed
+    return {"att_knowledge_urad": [float(v) * 1e6 for v in x[:3]],
+            "gyro_bias_error_dph": [math.degrees(float(v)) * 3600.0 for v in x[3:]]}
 
 
 def use_fitted_lds(sc: Any, rng: np.random.Generator) -> None:
@@ -308,6 +385,9 @@ def prepare_run(campaign: Campaign, campaign_seed: int, index: int) -> tuple[Any
     if campaign.start == "pre-descent":
         from onboard_sim.descent_scenarios import fly_predescent
 
+        # The OD state the ground uplinks: this run's truth then plus its own draw of the OD
+        # errors (drawn after the dispersions, which keep their order).
+        sc.init.extras["od_seed"] = int(rng.integers(2 ** 62))
         fly_predescent(sc)
     return sc, inputs
 

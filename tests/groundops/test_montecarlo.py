@@ -116,3 +116,41 @@ def test_campaign_file_errors_are_named() -> None:
         Campaign.from_mapping({"dispersions": {"mass_kg": [100, 200]}})
     with pytest.raises(CampaignError, match="start"):
         Campaign.from_mapping({"start": "orbit"})
+
+
+def test_each_run_gets_its_own_sensor_realisation_drawn_from_the_filter_covariance() -> None:
+    """Without a redraw every run inherits the checkpoint's one attitude-knowledge error (SSU
+    updates are off from the pre-descent on, so it stays) and lands on the same offset. The
+    redraw: knowledge errors with the estimator's own covariance (sample variances of 400 draws
+    within ±25 % of P's diagonal: 3.5σ of a variance estimate from 400 samples), new IMU
+    biases with the coast calibration's residual kept, new noise streams and camera bias."""
+    import copy
+
+    from groundops.montecarlo._campaign import checkpoint, redraw_sensors
+    from onboard_sim.frames import q_conj, q_mul, q_to_rotvec
+
+    sc = copy.deepcopy(checkpoint("descent", 0))
+    veh, est, cal = sc.vehicle, sc.fsw.estimator, sc.fsw.descent.calib
+    imu = veh.imu
+    resid0 = [c - b for c, b in zip(cal.bias_B_mps2, imu.accel_bias_B_mps2)]
+    p_diag = np.array([est.P_tt[0], est.P_tt[4], est.P_tt[8],
+                       est.P_bb[0], est.P_bb[4], est.P_bb[8]])
+    errs, biases, cam_bias = [], set(), set()
+    for k in range(400):
+        redraw_sensors(sc, np.random.SeedSequence([7, k]))
+        th = q_to_rotvec(q_mul(q_conj(tuple(veh.y[6:10])), est.q_BI))
+        true_b = [a + c for a, c in zip(imu.gyro_bias_B_rps, imu.gyro_gm_B_rps)]
+        errs.append([*th, *(e - t for e, t in zip(est.bias_B_rps, true_b))])
+        biases.add(imu.accel_bias_B_mps2)
+        cam_bias.add(veh.camera.bias_en_mps)
+        resid = [c - b for c, b in zip(cal.bias_B_mps2, imu.accel_bias_B_mps2)]
+        assert resid == pytest.approx(resid0, abs=1e-12)
+    ratio = np.var(np.array(errs), axis=0) / p_diag
+    assert np.all((ratio > 0.75) & (ratio < 1.25)), ratio
+    assert len(biases) == 400 and len(cam_bias) == 400
+    # the same seed gives the same realisation
+    a = copy.deepcopy(sc)
+    redraw_sensors(sc, np.random.SeedSequence([7, 3]))
+    redraw_sensors(a, np.random.SeedSequence([7, 3]))
+    assert sc.fsw.estimator.q_BI == a.fsw.estimator.q_BI
+    assert sc.vehicle.imu.rng.standard_normal() == a.vehicle.imu.rng.standard_normal()

@@ -78,7 +78,9 @@ def test_approach_lasts_about_450_s_and_ends_near_150_m(run):
     assert 120.0 <= s["alt_turn_site_m"] <= 200.0, s["alt_turn_site_m"]
     # the altitude history: ≈ 15 km above the site at PDI, ≈ 150 m about 850 s later
     assert 14e3 <= s["alt_pdi_site_m"] <= 16e3, s["alt_pdi_site_m"]
-    assert 0.8 * 850.0 <= s["pdi_to_turn_s"] <= 1.2 * 850.0, s["pdi_to_turn_s"]
+    # The paper gives ≈ 850 s for this (Fig. 20) but ≈ 500 s + 450 s for the two phases in
+    # its text: the bound spans 850 s − 20 % to (500 + 450) s + 15 %.
+    assert 0.8 * 850.0 <= s["pdi_to_turn_s"] <= 1.15 * (500.0 + 450.0), s["pdi_to_turn_s"]
 
 
 def test_touchdown_within_the_paper_bounds(run):

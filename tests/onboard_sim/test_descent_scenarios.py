@@ -7,6 +7,7 @@ import math
 
 import pytest
 
+from groundops.predescent import PDI_BEFORE_PERILUNE_S
 from onboard_sim.environment import R_MOON_M
 from onboard_sim.frames import norm
 from onboard_sim.simulation import Simulation
@@ -30,7 +31,8 @@ def test_pdi_starts_in_descent_mode_two_seconds_before_ignition(pdi: Spacecraft)
     # on the 0.1 s FSW grid
     assert (info["pdi_obt_ns"] - (pdi.epoch_ns + pdi.time_ns)) / 1e9 == pytest.approx(2.0,
                                                                                     abs=0.1)
-    assert (info["perilune_obt_ns"] - info["pdi_obt_ns"]) / 1e9 == pytest.approx(60.0)
+    assert (info["perilune_obt_ns"] - info["pdi_obt_ns"]) / 1e9 == pytest.approx(
+        PDI_BEFORE_PERILUNE_S)
     assert info["commands"] == 45 and info["braking_rows"] == 32
     assert 451.0 < tr["mass_kg"] < 452.1
     assert tr["me_thrust_n"] == 0.0
