@@ -4,8 +4,9 @@ From the latest orbit-determination state (about 10 minutes before perilune) the
 the state to PDI in GRGM1200A (PDI :data:`PDI_BEFORE_PERILUNE_S` before the next perilune),
 computes the fuel-optimal braking profile for it (:mod:`groundops.braking`), and lists the
 telecommands that load it with the OD state, the landing target and the onboard terrain model,
-check out the LLRFs and arm and enter Descent mode, each with what to wait for before it is sent
-(:class:`Wait`, onboard time). Procedures, tests and the ``pdi`` and ``terminal`` scenarios all
+orient to the burn-start attitude, check out the LLRFs, switch star-sensor updates off
+(:data:`SSU_OFF_BEFORE_PDI_S` before PDI, at the held attitude) and arm and enter Descent mode,
+each with what to wait for before it is sent (:class:`Wait`, onboard time). Procedures, tests and the ``pdi`` and ``terminal`` scenarios all
 fly the same list.
 """
 
@@ -54,6 +55,15 @@ Braking started at the perilune; an earlier PDI gives the Approach the distance 
 :data:`PLAN_ENTRY` within the thrust (≈ 200 km, ≈ 500 s)."""
 ALL_PREDESCENT_STEPS = 0x1FF
 """``predescent_steps`` bits 0..8 (every step before arming, onboard ``PredescentStep``)."""
+SSU_DISABLED_BIT = 0x002
+"""``predescent_steps`` bit of SSU_DISABLED."""
+SSU_OFF_BEFORE_PDI_S = 120.0
+"""Star-sensor updates go off this long before PDI, onboard s: after the slew, at the held
+burn-start attitude, so the attitude filter corrects what the slew did and the gyro-only
+propagation lasts the descent and not ten minutes more (every Δv the navigation integrates is
+tilted by the attitude knowledge error: ≈ 1 m of landing error per µrad, docs/montecarlo.md).
+The paper only asks the updates off "during burns or manoeuvres where high attitude rates are
+expected"; the slew itself is covered by the onboard rate gate."""
 
 
 @dataclass(frozen=True)
@@ -65,17 +75,21 @@ class Wait:
         steps_mask: ``predescent_steps`` bits that must all be set (0: none).
         timeout_s: Longest wait for ``steps_mask``, onboard s; then the sequence stops (no-go).
         why: What the wait is for, in words.
+        not_before_pdi_s: Then, if set, not before this long before PDI (the plan's
+            ``pdi_obt_ns``), onboard s.
     """
 
     after_s: float = 0.0
     steps_mask: int = 0
     timeout_s: float = 0.0
     why: str = ""
+    not_before_pdi_s: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""
         return {"after_s": self.after_s, "steps_mask": self.steps_mask,
-                "timeout_s": self.timeout_s, "why": self.why}
+                "timeout_s": self.timeout_s, "why": self.why,
+                "not_before_pdi_s": self.not_before_pdi_s}
 
 
 @dataclass
@@ -201,7 +215,6 @@ def build_plan(od: OdState | Mapping[str, Any], *, mass_kg: float,
     cmds.append(("NAV_LOAD_OD", {"r_x_m": r[0], "r_y_m": r[1], "r_z_m": r[2], "v_x_mps": v[0],
                                  "v_y_mps": v[1], "v_z_mps": v[2],
                                  "epoch_obt_s": od.t_ns / 1e9}))
-    cmds.append(("SSU_ENABLE", {"enabled": False}))
     for row in profile.to_uplink_rows():
         cmds.append(("BRAKING_ROW", {k: row[k] for k in ("index", "t_s", "pitch_deg",
                                                          "thrust_n")}))
@@ -218,8 +231,14 @@ def build_plan(od: OdState | Mapping[str, Any], *, mass_kg: float,
         cmds.append(("LLRF_CHECKOUT", {"index": index}))
     waits[len(cmds)] = Wait(after_s=12.0, why="the 10 s LLRF checkout window")
     cmds.append(("LLRF_SELECT", {"index": llrf}))
-    waits[len(cmds)] = Wait(steps_mask=ALL_PREDESCENT_STEPS, timeout_s=600.0,
-                            why="every pre-descent step done (burn-start attitude reached)")
+    waits[len(cmds)] = Wait(steps_mask=ALL_PREDESCENT_STEPS & ~SSU_DISABLED_BIT,
+                            timeout_s=600.0, not_before_pdi_s=SSU_OFF_BEFORE_PDI_S,
+                            why="every other pre-descent step done (burn-start attitude "
+                                "reached), then star-sensor updates until "
+                                f"{SSU_OFF_BEFORE_PDI_S:.0f} s before PDI")
+    cmds.append(("SSU_ENABLE", {"enabled": False}))
+    waits[len(cmds)] = Wait(steps_mask=ALL_PREDESCENT_STEPS, timeout_s=5.0,
+                            why="every pre-descent step done")
     cmds.append(("DESCENT_ARM", {}))
     cmds.append(("DESCENT_ENTER", {}))
     return PreDescentPlan(od, pdi.t_ns, profile, target, terrain_crc32, cmds, llrf, waits,

@@ -169,6 +169,11 @@ def fly_predescent(sc: Spacecraft) -> dict[str, Any]:
                         f"need 0x{wait.steps_mask:03X})")
                 _run(sc, 1.0, log)
                 waited += 1.0
+            if wait.not_before_pdi_s is not None:
+                rest = (plan.pdi_obt_ns - (sc.epoch_ns + sc.time_ns)) * 1e-9 \
+                    - wait.not_before_pdi_s
+                if rest > 0.0:
+                    _run(sc, rest, log)
         try:
             sc.execute_command(name, args)
         except CommandRejected as exc:

@@ -134,6 +134,12 @@ class _Uplink:
                     sleep(rest)
                 if wait.steps_mask:
                     wait_for(bits_set("predescent_steps", wait.steps_mask), wait.timeout_s)
+                if wait.not_before_pdi_s is not None:
+                    rest = (self.plan.pdi_obt_ns * 1e-9 - wait.not_before_pdi_s
+                            - onboard_time_s())
+                    if rest > 0.0:
+                        log(f"plan wait before {name}: {rest:.1f} s ({wait.why})")
+                        sleep(rest)
             send(name, **(override if override is not None else args))
             self.last_done_s = onboard_time_s()
             self.cursor += 1
@@ -166,6 +172,7 @@ def main(seed: int = 0, od_before_pdi_s: float = 600.0,
     from groundops.predescent import (
         ALL_PREDESCENT_STEPS,
         PDI_BEFORE_PERILUNE_S,
+        SSU_OFF_BEFORE_PDI_S,
         build_plan,
         pdi_state,
     )
@@ -231,11 +238,6 @@ def main(seed: int = 0, od_before_pdi_s: float = 600.0,
     wait_for(bits_set("predescent_steps", _bit("OD_LOADED")), 5.0)
     log("inertial navigation started at the OD epoch")
 
-    step("Star-sensor updates off")
-    up.next("SSU_ENABLE")
-    wait_for(all_of(bits_set("predescent_steps", _bit("SSU_DISABLED")),
-                    equals("ssu_enabled", False)), 5.0)
-
     step("Uplink the braking profile")
     n = up.next("BRAKING_ROW", "BRAKING_COMMIT")
     wait_for(bits_set("predescent_steps", _bit("BRAKING_PROFILE")), 5.0)
@@ -279,15 +281,22 @@ def main(seed: int = 0, od_before_pdi_s: float = 600.0,
                              | _bit("LLRF_SELECTED"))), 5.0)
 
     step("Wait for the burn-start attitude")
-    wait_for(bits_set("predescent_steps", ALL_PREDESCENT_STEPS), 600.0)
-    log(f"every pre-descent step done; PDI in {pdi_s - onboard_time_s():.0f} s")
+    wait_for(bits_set("predescent_steps", ALL_PREDESCENT_STEPS & ~_bit("SSU_DISABLED")), 600.0)
+    log(f"every pre-descent step but star-sensor updates off done; PDI in "
+        f"{pdi_s - onboard_time_s():.0f} s")
 
     step("Go / no-go for descent arm")
     if prompt(f"All pre-descent steps verified, LLRF {llrf} active, PDI in "
-              f"{pdi_s - onboard_time_s():.0f} s. Go to arm the descent?",
+              f"{pdi_s - onboard_time_s():.0f} s. Go to arm the descent (star-sensor updates "
+              f"off {SSU_OFF_BEFORE_PDI_S:.0f} s before PDI, then the arm)?",
               ["go", "no-go"]) != "go":
         branch("no_go_arm")
         return {}
+
+    step("Star-sensor updates off")
+    up.next("SSU_ENABLE")                  # after the plan's wait: PDI - SSU_OFF_BEFORE_PDI_S
+    wait_for(all_of(bits_set("predescent_steps", ALL_PREDESCENT_STEPS),
+                    equals("ssu_enabled", False)), 5.0)
     up.next("DESCENT_ARM")
     wait_for(bits_set("predescent_steps", _bit("ARMED")), 5.0)
 

@@ -84,6 +84,11 @@ def test_predescent_sequence_and_descent_over_http(rehearsal):
                         wait_for(lambda m=mask: int(_param(fd1, "predescent_steps")["value"])
                                  & m == m, 120, f"pre-descent steps 0x{mask:03X} "
                                  f"({wait['why']})", interval=0.1)
+                    if wait.get("not_before_pdi_s") is not None:
+                        t = plan["pdi_obt_ns"] - wait["not_before_pdi_s"] * 1e9
+                        wait_for(lambda t=t: _obt_ns(fd1) >= t, 120,
+                                 f"{wait['not_before_pdi_s']} s before PDI ({wait['why']})",
+                                 interval=0.05)
                 rec = _send(fd1, cmd["name"], cmd["args"])
                 if rec["state"] == "awaiting_release":
                     assert fd2.post(f"/api/commands/{rec['id']}/release").status_code == 200

@@ -129,11 +129,12 @@ def test_pre_descent_then_descent_monitoring_land_softly(procedure) -> None:
     pre = ["Estimate PDI from the latest OD", "Wait for the pre-descent window", "Health checks",
            "Take the OD state and generate the braking profile",
            "Go / no-go for the pre-descent uplink",
-           "Uplink the OD state and start inertial navigation", "Star-sensor updates off",
+           "Uplink the OD state and start inertial navigation",
            "Uplink the braking profile", "Landing target", "Terrain model",
            "Orient to the burn-start attitude", "LLRF power and checkout",
            "Select a healthy LLRF", "Wait for the burn-start attitude",
-           "Go / no-go for descent arm", "Go / no-go for Descent mode"]
+           "Go / no-go for descent arm", "Star-sensor updates off",
+           "Go / no-go for Descent mode"]
     mon = ["Check Descent mode", "Monitor Pre Descent", "Monitor Braking", "Monitor Approach",
            "Monitor Turn", "Monitor Terminal", "Monitor Vertical", "Monitor Free Fall",
            "Confirm touchdown"]
