@@ -6,8 +6,8 @@ computes the fuel-optimal braking profile for it (:mod:`groundops.braking`), and
 telecommands that load it with the OD state, the landing target and the onboard terrain model,
 orient to the burn-start attitude, check out the LLRFs, switch star-sensor updates off
 (:data:`SSU_OFF_BEFORE_PDI_S` before PDI, at the held attitude) and arm and enter Descent mode,
-each with what to wait for before it is sent (:class:`Wait`, onboard time). Procedures, tests and the ``pdi`` and ``terminal`` scenarios all
-fly the same list.
+each with what to wait for before it is sent (:class:`Wait`, onboard time). Procedures, tests
+and the ``pdi`` and ``terminal`` scenarios all fly the same list.
 """
 
 from __future__ import annotations

@@ -385,11 +385,9 @@ class Imu:
         self.rng = rng
         deg_h = math.radians(1.0) / 3600.0
         ug = 1e-6 * G_MPS2
-        b = rng.standard_normal(6)
-        self.gyro_bias_B_rps: Vec3 = tuple(float(x) * gyro.bias_sigma_deg_h * deg_h
-                                           for x in b[:3])  # type: ignore[assignment]
-        self.accel_bias_B_mps2: Vec3 = tuple(float(x) * accel.bias_sigma_ug * ug
-                                             for x in b[3:])  # type: ignore[assignment]
+        self.gyro_bias_B_rps: Vec3
+        self.accel_bias_B_mps2: Vec3
+        self.draw_constant_biases(rng)
         self.gyro_error = _small_rotation_errors(rng, gyro.scale_factor_ppm,
                                                  gyro.misalignment_urad)
         self.accel_error = _small_rotation_errors(rng, accel.scale_factor_ppm,
@@ -405,6 +403,17 @@ class Imu:
         self._a_range = accel.range_mps2
         self.failed = False
         """IMU failed (sim control): no output."""
+
+    def draw_constant_biases(self, rng: np.random.Generator) -> None:
+        """Draw the constant per-axis gyro and accelerometer biases (6 normals from ``rng``)
+        with the configured 1σ; rad/s and m/s², body axes."""
+        deg_h = math.radians(1.0) / 3600.0
+        ug = 1e-6 * G_MPS2
+        b = rng.standard_normal(6)
+        self.gyro_bias_B_rps = tuple(float(x) * self.gyro_config.bias_sigma_deg_h * deg_h
+                                     for x in b[:3])  # type: ignore[assignment]
+        self.accel_bias_B_mps2 = tuple(float(x) * self.accel_config.bias_sigma_ug * ug
+                                       for x in b[3:])  # type: ignore[assignment]
 
     @property
     def bias_B_rps(self) -> Vec3:

@@ -23,7 +23,8 @@ def main(seed: int = 0, pdi_range_to_site_km: float | None = None) -> dict:
 
     Args:
         seed: Seed of the OD error draw.
-        pdi_range_to_site_km: Passed to pre_descent (None: the planner's PDI, 70 s before the perilune).
+        pdi_range_to_site_km: Passed to pre_descent (None: the planner's PDI, 70 s before the
+            perilune).
 
     Returns:
         ``{"pre_descent": ..., "descent": ...}`` from the called procedures.

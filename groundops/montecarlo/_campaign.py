@@ -310,7 +310,6 @@ def redraw_sensors(sc: Any, seq: np.random.SeedSequence) -> dict[str, Any]:
         ``gyro_bias_error_dph`` (3,) estimate − truth, deg/h.
     """
     from onboard_sim.frames import q_from_rotvec, q_mul
-    from onboard_sim.sensors import G_MPS2
     from onboard_sim.vehicle import DescentCamera
 
     veh, est = sc.vehicle, sc.fsw.estimator
@@ -318,12 +317,8 @@ def redraw_sensors(sc: Any, seq: np.random.SeedSequence) -> dict[str, Any]:
     gen = lambda ss: np.random.Generator(np.random.PCG64(ss))  # noqa: E731
     imu = veh.imu
     g = gen(s_imu)
-    deg_h, ug = math.radians(1.0) / 3600.0, 1e-6 * G_MPS2
-    b = g.standard_normal(6)
     old_ba = imu.accel_bias_B_mps2
-    imu.gyro_bias_B_rps = tuple(float(x) * imu.gyro_config.bias_sigma_deg_h * deg_h
-                                for x in b[:3])
-    imu.accel_bias_B_mps2 = tuple(float(x) * imu.accel_config.bias_sigma_ug * ug for x in b[3:])
+    imu.draw_constant_biases(g)
     imu.rng = g
     cal = sc.fsw.descent.calib
     cal._mean = [m + (n - o) for m, n, o in zip(cal._mean, imu.accel_bias_B_mps2, old_ba)]
