@@ -243,11 +243,16 @@ class DescentConfig:
         divert_decide_m: Without a safe spot from the cameras by this clearance, land where
             the lateral velocity kill left the vehicle, m.
         divert_arrive_m: A divert is complete within this of the spot (and still), m; until
-            then the vehicle hovers 2 m above the vertical-descent start (0.5 m: well inside
-            the SSI's 1.5 m margin; 2.0 m let touchdowns land 1.5-2.4 m off the spot).
-        divert_hold_max_s: Longest such hover, s; it also ends when the propellant left
-            would not bring the vehicle down with half the reserve (DIVERT event,
-            HOLD_TIMEOUT / HOLD_PROPELLANT).
+            then the vehicle hovers 2 m above the vertical-descent start. 1.0 m: inside the
+            SSI's 1.5 m margin, and the vertical segment keeps flying to the spot (2.0 m let
+            touchdowns land 1.5-2.4 m off the spot). 0.5 m was too tight: a navigation
+            velocity bias b against the camera-tracked spot leaves the position loop
+            b / ``lat_pos_gain`` short (0.4-0.7 m for b ≈ 0.05-0.1 m/s), and such a hover
+            never arrived (Monte Carlo seed 2026, runs 1318 and 1350: out of propellant).
+        divert_hold_max_s: Longest such hover, s, and the hover a divert decision budgets
+            for; it also ends when the propellant left would not bring the vehicle down with
+            half the reserve (DIVERT event, HOLD_TIMEOUT / HOLD_PROPELLANT). 10 s (was 40 s):
+            the hover burns ≈ 0.13 kg/s, and 40 s of it is most of a nominal landing margin.
         vertical_lat_speed_max_mps: Lateral speed limit of the aim-point hold in the vertical
             segment, m/s.
         divert_reserve_kg: Propellant kept after a divert, kg.
@@ -316,8 +321,8 @@ class DescentConfig:
     latkill_hold_s: float = 2.0
     divert_max_m: float = 20.0
     divert_decide_m: float = 40.0
-    divert_arrive_m: float = 0.5
-    divert_hold_max_s: float = 40.0
+    divert_arrive_m: float = 1.0
+    divert_hold_max_s: float = 10.0
     vertical_lat_speed_max_mps: float = 0.2
     divert_reserve_kg: float = 3.0
     lds_gate_mps: float = 0.25
@@ -1511,7 +1516,9 @@ class DescentGnc:
                     math.hypot(v_T[0], v_T[1]) < cfg.latkill_done_mps * 1.5:
                 self.divert_done = True
             else:
-                holding = h <= cfg.vertical_start_m + 2.0
+                # Once begun, the hover lasts until the divert ends: a hover bobbing about
+                # the hold clearance must not restart its clock.
+                holding = self._hold_since_ns is not None or h <= cfg.vertical_start_m + 2.0
             if holding:
                 self._hold_guard(t_ns, h, miss)
                 holding = not self.divert_done
@@ -1630,8 +1637,9 @@ class DescentGnc:
             return
         dist = math.hypot(spot[0] - here[0], spot[1] - here[1])
         self.divert_target_T = here
-        # Cost: the time to fly there at the commanded speed, at hover propellant flow.
-        t_div = dist / max(0.1, cfg.lat_speed_max_mps) + 10.0
+        # Cost: the time to fly there at the commanded speed and the longest hover, at hover
+        # propellant flow.
+        t_div = dist / max(0.1, cfg.lat_speed_max_mps) + cfg.divert_hold_max_s
         need = cfg.terminal_flow_kg_s * t_div + cfg.divert_reserve_kg
         # Rest of the descent: the sink profile averages ≈ 1.5 m/s, plus the vertical segment.
         t_rest = h / 1.5 + 15.0
