@@ -29,6 +29,11 @@ Chain (paper, "Orbital GNC": PD controller + PWPFM, relaxed ±15° deadband, sho
 
 On-times are integer ns, quantised to the valve-driver resolution (1 ms); an isolated piece
 shorter than the minimum on-time (2 ms) is dropped.
+
+The per-cycle arithmetic (the three channels, the quantisation of their switchings, the spreading
+of each interval's duties over the sub-steps, the sliver rule, the schedule) runs compiled in
+:mod:`._control_kernel`, operation for operation as the Python it replaced (bit-identical
+commands); the classes here keep their state and API.
 """
 
 from __future__ import annotations
@@ -37,8 +42,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ..actuators import ThrusterSpec
 from ..frames import Vec3, cross, inv3, norm
+from . import _control_kernel as _ck
 
 R_MAX = 1.2
 """Clip of the normalised PWPFM input (slightly above saturation 1 + U_off/K_m)."""
@@ -165,44 +173,52 @@ class PwpfmChannel:
         Returns:
             Switchings ``(time from the interval start s, new output −1/0/+1)``, in order.
         """
+        # Compiled (_control_kernel.pwpfm_advance); most intervals are whole FSW cycles without
+        # a switching, whose decay the channel caches.
         p = self.params
-        km, tm, u_on, u_off = p.km, p.tm_s, p.u_on, p.u_off
-        f, u = self.f, self.u
-        t = 0.0
-        events: list[tuple[float, int]] = []
-        for _ in range(self.MAX_SWITCHES):
-            finf = km * (r - u)
-            if u == 0:
-                if finf > u_on:
-                    level, new = u_on, 1
-                elif finf < -u_on:
-                    level, new = -u_on, -1
-                else:
-                    level = None
-            elif u == 1:
-                level, new = (u_off, 0) if finf < u_off else (None, 0)
-            else:
-                level, new = (-u_off, 0) if finf > -u_off else (None, 0)
-            rem = duration_s - t
-            if level is not None:
-                ratio = (f - finf) / (level - finf)
-                tau = tm * math.log(ratio) if ratio > 1.0 else 0.0
-            if level is None or tau >= rem:
-                # Most intervals are whole FSW cycles without a switching: cache that decay.
-                if rem == self._decay_T:
-                    d = self._decay
-                else:
-                    d = math.exp(-rem / tm)
-                    if t == 0.0:
-                        self._decay_T, self._decay = rem, d
-                f = finf + (f - finf) * d
-                break
-            t += tau
-            f = level
-            u = new
-            events.append((t, u))
-        self.f, self.u = f, u
-        return events
+        n_max = self.MAX_SWITCHES
+        ev_t, ev_u = _advance_scratch(n_max)
+        self.f, self.u, self._decay_T, self._decay, n = _ck.pwpfm_advance(
+            self.f, self.u, r, duration_s, p.km, p.tm_s, p.u_on, p.u_off, self._decay_T,
+            self._decay, n_max, ev_t, ev_u, 0)
+        if not n:
+            return []
+        return list(zip(ev_t[:n].tolist(), ev_u[:n].tolist()))
+
+
+_ADVANCE_SCRATCH: list[np.ndarray] = [np.zeros(0), np.zeros(0, np.int64)]
+
+
+def _advance_scratch(n: int) -> list[np.ndarray]:
+    """Shared (≥ n,) switching-time (s) and output buffers of :meth:`PwpfmChannel.advance`."""
+    if _ADVANCE_SCRATCH[0].shape[0] < n:
+        _ADVANCE_SCRATCH[:] = [np.zeros(n), np.zeros(n, np.int64)]
+    return _ADVANCE_SCRATCH
+
+
+def _table_arrays(table: dict[tuple[int, int, int], tuple[tuple[int, float], ...]], n_thr: int
+                  ) -> tuple[np.ndarray, list[tuple[int, ...]]]:
+    """An allocation table as the array of :mod:`._control_kernel`.
+
+    Returns:
+        ``tab`` (27, 1 + 2 m): per key code the number of entries, the thruster indices, the
+        duties; and per key code the thruster indices as a tuple.
+    """
+    m = max([len(v) for v in table.values()] + [1])
+    tab = np.zeros((27, 1 + 2 * m))
+    members: list[tuple[int, ...]] = [()] * 27
+    for (ux, uy, uz), duties in table.items():
+        c = _ck.key_code(ux, uy, uz)
+        tab[c, 0] = len(duties)
+        for e, (j, frac) in enumerate(duties):
+            if not 0 <= j < min(n_thr, 63):
+                raise ValueError(f"allocation table names thruster {j}: the controller has "
+                                 f"{n_thr} thrusters (indices 0..{min(n_thr, 63) - 1}); give "
+                                 "AttitudeController an n_thr covering the layout")
+            tab[c, 1 + e] = j
+            tab[c, 1 + m + e] = frac
+        members[c] = tuple(j for j, _ in duties)
+    return tab, members
 
 
 class ThrusterAllocator:
@@ -335,6 +351,10 @@ class AttitudeController:
         """Quantised switchings of the latest cycle: (time in cycle ns, axis, new output)."""
         self._const: dict[tuple, tuple[tuple[int, int], ...]] = {}
         self._open_at_end: set[int] = set()
+        # Allocation tables as kernel arrays, per off_mod (rebuilt when the table object changes,
+        # as set_block makes new ones), and the kernel's scratch.
+        self._tabs: dict[bool, tuple] = {}
+        self._scratch_key: tuple[int, ...] | None = None
 
     @property
     def dead_zone(self) -> float:
@@ -376,86 +396,108 @@ class AttitudeController:
             always_on: Thrusters held on for the whole cycle (Δv thrusters of an RCT burn).
             main_engine_on: Main-engine valve state for the cycle.
         """
-        r = [max(-R_MAX, min(R_MAX, k_att[i] * e_B[i] - k_rate[i] * w_B[i] + r_bias[i]))
-             for i in range(3)]
-        self.last_r = (r[0], r[1], r[2])
-        n_sub, sub, res = self.n_sub, self.substep_ns, self.resolution_ns
-        cyc = self.cycle_ns
-        cyc_s = cyc * 1e-9
-        channels = self.channels
-        key0 = (channels[0].u, channels[1].u, channels[2].u)
-        switches: list[tuple[int, int, int]] = []
-        for axis in range(3):
-            for t, u in channels[axis].advance(r[axis], cyc_s):
-                tq = round(t * 1e9 / res) * res   # round() of a float is an int
-                switches.append((tq if tq < cyc else cyc, axis, u))
-        self.last_switches = switches
-        on_time = [0] * self.n_thr
-        mask = 0
-        full = tuple((j, sub) for j in always_on)
-        if not switches:
-            step = self._const_step(key0, off_mod)
+        # max(-R_MAX, min(R_MAX, x)) spelt out (the same comparisons, NaN → R_MAX).
+        hi = R_MAX
+        lo = -hi
+        r0 = k_att[0] * e_B[0] - k_rate[0] * w_B[0] + r_bias[0]
+        r0 = r0 if r0 < hi else hi
+        r0 = r0 if r0 > lo else lo
+        r1 = k_att[1] * e_B[1] - k_rate[1] * w_B[1] + r_bias[1]
+        r1 = r1 if r1 < hi else hi
+        r1 = r1 if r1 > lo else lo
+        r2 = k_att[2] * e_B[2] - k_rate[2] * w_B[2] + r_bias[2]
+        r2 = r2 if r2 < hi else hi
+        r2 = r2 if r2 > lo else lo
+        self.last_r = (r0, r1, r2)
+        n_sub, sub = self.n_sub, self.substep_ns
+        c0, c1, c2 = self.channels
+        key0 = (c0.u, c1.u, c2.u)
+        max_sw = PwpfmChannel.MAX_SWITCHES
+        if self._scratch_key != (self.n_thr, n_sub, max_sw, sub, self.resolution_ns):
+            self._make_scratch(max_sw)
+        table = self.allocator.table_off if off_mod else self.allocator.table
+        tabs = self._tabs.get(off_mod)
+        if tabs is None or tabs[0] is not table:
+            tabs = self._tabs[off_mod] = (table, *_table_arrays(table, self.n_thr))
+        before = 0
+        for j in self._open_at_end:
+            before |= 1 << j
+        p0, p1, p2 = c0.params, c1.params, c2.params
+        sc = self._scr
+        # The three channels and, if any switches, the whole schedule: compiled.
+        (c0.f, c0.u, c0._decay_T, c0._decay, c1.f, c1.u, c1._decay_T, c1._decay,
+         c2.f, c2.u, c2._decay_T, c2._decay, n_sw, mask, code_end) = _ck.command_cycle(
+            r0, r1, r2,
+            c0.f, key0[0], c0._decay_T, c0._decay, p0.km, p0.tm_s, p0.u_on, p0.u_off,
+            c1.f, key0[1], c1._decay_T, c1._decay, p1.km, p1.tm_s, p1.u_on, p1.u_off,
+            c2.f, key0[2], c2._decay_T, c2._decay, p2.km, p2.tm_s, p2.u_on, p2.u_off,
+            self.cycle_ns, sub, n_sub, self.resolution_ns, self.min_on_ns, max_sw, before,
+            self._code_base,
+            tabs[1], self.n_thr, sc[0], sc[1])
+        full = tuple([(j, sub) for j in always_on]) if always_on else ()
+        if not n_sw:
+            self.last_switches = []
+            step = self._const.get((self.allocator.block, off_mod, key0))
+            if step is None:
+                step = self._const_step(key0, off_mod)
             self._open_at_end = {j for j, _ in step}
             step = step + full
+            on_time = [0] * self.n_thr
             if not step:
                 return ThrusterCommand(sub, [()] * n_sub, on_time, 0, main_engine_on)
             for j, on in step:
                 on_time[j] += on * n_sub
                 mask |= 1 << j
             return ThrusterCommand(sub, [step] * n_sub, on_time, mask, main_engine_on)
-        # Piecewise-constant demand: spread each interval's duties over its sub-steps.
-        switches.sort()
-        table = self.allocator.table_off if off_mod else self.allocator.table
-        acc: dict[int, list[float]] = {}
-        key = list(key0)
-        t0 = 0
-        for t1, axis, u in switches + [(cyc, -1, 0)]:
-            if t1 > t0:
-                # The interval's pieces per sub-step (index, length ns), shared by its thrusters.
-                pieces = []
-                a = t0
-                k = a // sub
-                while a < t1:
-                    edge = (k + 1) * sub
-                    b = edge if edge < t1 else t1
-                    pieces.append((k, b - a))
-                    a = b
-                    k += 1
-                for j, frac in table[(key[0], key[1], key[2])]:
-                    row = acc.get(j)
-                    if row is None:
-                        row = acc[j] = [0.0] * n_sub
-                    for k, dt_ns in pieces:
-                        row[k] += frac * dt_ns
-                t0 = t1
-            if axis >= 0:
-                key[axis] = u
-        min_on = self.min_on_ns
-        steps: list[list[tuple[int, int]]] = [[] for _ in range(n_sub)]
-        # Thrusters open across the cycle edges (a piece there is part of a longer pulse).
-        before = self._open_at_end
-        after = {j for j, _ in table[(key[0], key[1], key[2])]}
-        last = n_sub - 1
-        for j in sorted(acc):
-            q = [round(x / res) * res for x in acc[j]]
-            fired = False
-            for k, on in enumerate(q):
-                if on <= 0:
-                    continue
-                if on < min_on and not ((q[k - 1] > 0 if k > 0 else j in before) or
-                                        (q[k + 1] > 0 if k < last else j in after)):
-                    continue  # an isolated sliver the valve driver cannot open for
-                steps[k].append((j, on))
-                on_time[j] += on
-                fired = True
-            if fired:
+        # Sorted quantised switchings: (time in cycle ns, axis, new output).
+        # Outputs sliced from the kernel's int buffer (no stored views: a deep copy of the
+        # controller would not keep them views of its buffer).
+        ibuf = sc[0]
+        i_pairs, i_off, i_on, n_thr = self._layout
+        # on_time (n_thr), codes (n_sub), switchings (3 n_sw) lie back to back.
+        out = ibuf[i_on:i_on + n_thr + n_sub + 3 * n_sw].tolist()
+        on_time = out[:n_thr]
+        codes = out[n_thr:n_thr + n_sub]
+        it = iter(out[n_thr + n_sub:])
+        self.last_switches = list(zip(it, it, it))
+        # Sub-steps by their code (kernel): most patterns repeat, so their tuples are kept.
+        steps = self._steps
+        schedule = list(map(steps.get, codes))
+        if None in schedule:
+            offs = ibuf[i_off:i_on].tolist()
+            it = iter(ibuf[i_pairs:i_pairs + 2 * offs[n_sub]].tolist())
+            pairs = list(zip(it, it))
+            for k in range(n_sub):
+                if schedule[k] is None:
+                    s = tuple(pairs[offs[k]:offs[k + 1]])
+                    schedule[k] = s
+                    if codes[k] >= 0:
+                        if len(steps) >= 4096:
+                            steps.clear()
+                        steps[codes[k]] = s
+        if full:
+            for j, on in full:
+                on_time[j] += on * n_sub
                 mask |= 1 << j
-        for j, on in full:
-            on_time[j] += on * n_sub
-            mask |= 1 << j
-        self._open_at_end = after
-        schedule = [tuple(s) + full for s in steps]
+            schedule = [s + full for s in schedule]
+        self._open_at_end = set(tabs[2][code_end])
         return ThrusterCommand(sub, schedule, on_time, mask, main_engine_on)
+
+    def _make_scratch(self, max_sw: int) -> None:
+        # Kernel buffers (_control_kernel.command_cycle) and where its outputs are in the int
+        # buffer: sw, pairs, offsets, on_time, codes.
+        n_thr, n_sub = self.n_thr, self.n_sub
+        _, i_sw, i_q, i_pairs, i_off, i_on, i_code, n_i = _ck.int_layout(n_thr, n_sub, max_sw)
+        ibuf = np.zeros(n_i, np.int64)
+        fbuf = np.zeros(_ck.float_layout(n_thr, n_sub, max_sw)[1])
+        self._scr = (ibuf, fbuf)
+        self._layout = (i_pairs, i_off, i_on, n_thr)
+        # Sub-step codes Σ (on/res) M^j need on/res < M (a sub-step's on-time is at most the
+        # sub-step) and M^n_thr within int64; else none are cached (codes −1, all misses).
+        base = self.substep_ns // self.resolution_ns + 2
+        self._code_base = base if base ** n_thr < 2 ** 62 else 0
+        self._steps: dict[int, tuple[tuple[int, int], ...]] = {}
+        self._scratch_key = (n_thr, n_sub, max_sw, self.substep_ns, self.resolution_ns)
 
 
 # --- control laws ------------------------------------------------------------------------------
