@@ -78,20 +78,34 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 def bench_montecarlo(runs: int | None = None) -> Any:
     """Runs per second at 1, 2 and all workers (fresh processes: checkpoint build included
-    once per worker, as a campaign pays it)."""
+    once per worker, as a campaign pays it).
+
+    Two figures per worker count: ``runs_per_s_W_workers``, the whole campaign's wall time
+    (process start, checkpoint builds and the output plots included: what a short campaign
+    sees), and ``steady_runs_per_s_W_workers``, the runs after each worker's first one over the
+    time between the W-th and the last finished run (what a long campaign converges to; its
+    ``projected_5000_s`` is the time for 5000 runs at that rate). Default runs: 4 per worker.
+    """
     import platform
     import tempfile
 
     from ._execute import run_campaign
 
     n_all = os.cpu_count() or 1
+    machine = f"{platform.machine()} {n_all} cpu"
     for w in sorted({1, 2, n_all}):
-        n = runs or 2 * w
+        n = runs or 4 * w
+        done_at: list[float] = []
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
-            s = run_campaign(Campaign(), runs=n, seed=0, out=Path(d), workers=w, progress=False)
+            s = run_campaign(Campaign(), runs=n, seed=0, out=Path(d), workers=w, progress=False,
+                             on_row=lambda _row: done_at.append(time.perf_counter()))
             wall = time.perf_counter() - t0
         yield {"bench": "montecarlo", "figure": f"runs_per_s_{w}_workers",
                "value": round(n / wall, 4), "unit": "runs/s", "runs": n, "wall_s": round(wall, 1),
-               "success_rate": s["success_rate"],
-               "machine": f"{platform.machine()} {n_all} cpu"}
+               "success_rate": s["success_rate"], "machine": machine}
+        if n > w and done_at[-1] > done_at[w - 1]:
+            rate = (n - w) / (done_at[-1] - done_at[w - 1])
+            yield {"bench": "montecarlo", "figure": f"steady_runs_per_s_{w}_workers",
+                   "value": round(rate, 4), "unit": "runs/s", "runs_timed": n - w,
+                   "projected_5000_s": round(5000 / rate), "machine": machine}
