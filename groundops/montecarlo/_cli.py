@@ -17,7 +17,8 @@ from .errors import CampaignError
 def add_parser(sub: Any) -> None:
     """Add the ``montecarlo`` subcommand."""
     p = sub.add_parser("montecarlo", help="descent Monte Carlo campaign (runs, summary, plots)")
-    p.add_argument("--runs", type=int, required=True, help="number of runs")
+    p.add_argument("--runs", type=int, default=None,
+                   help="number of runs (needed unless --report)")
     p.add_argument("--seed", type=int, default=0, help="campaign seed")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
@@ -30,6 +31,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--resume", action="store_true", help="continue an interrupted campaign")
     p.add_argument("--only", type=int, default=None, metavar="K",
                    help="rerun run K alone as a rehearsal (full telemetry and MCAP file)")
+    p.add_argument("--report", action="store_true",
+                   help="summarise the finished runs of the campaign in --out (running or "
+                        "interrupted) into OUT/interim; runs nothing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_montecarlo)
 
@@ -45,9 +49,20 @@ def _campaign(args: argparse.Namespace) -> Campaign:
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     """Run a campaign, or one run of it (``--only``)."""
-    from ._execute import rerun, run_campaign
+    from ._execute import report_campaign, rerun, run_campaign
 
     try:
+        if args.report:
+            s = report_campaign(args.out)
+            brief = _brief(s)
+            del brief["wall_s"]  # nothing was run
+            print(json.dumps(brief | {"finished_runs": s["finished_runs"],
+                                      "highest_index": s["highest_index"]}, indent=2))
+            print(f"wrote {args.out}/interim/runs.csv, summary.json, dispersion.png, "
+                  "touchdown.png, propellant.png")
+            return 0
+        if args.runs is None:
+            raise CampaignError("--runs is needed (how many runs the campaign has)")
         c = _campaign(args)
         if args.only is not None:
             if not 0 <= args.only < args.runs:
@@ -65,15 +80,20 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("interrupted: finished runs are kept; continue with --resume", file=sys.stderr)
         return 130
+    print(json.dumps(_brief(s), indent=2))
+    print(f"wrote {args.out}/runs.csv, summary.json, dispersion.png, touchdown.png, "
+          "propellant.png")
+    return 0
+
+
+def _brief(s: dict[str, Any]) -> dict[str, Any]:
+    """The summary's headline figures (what the CLI prints)."""
     brief = {k: s.get(k) for k in ("runs", "success", "success_rate",
                                    "touchdown_bounds_fraction", "failed_criteria", "wall_s")}
     brief["ellipses"] = [{k: e[k] for k in ("p", "k", "fraction", "binomial_ok",
                                              "max_distance_from_target_m")}
                          for e in s.get("ellipses", [])]
-    print(json.dumps(brief, indent=2))
-    print(f"wrote {args.out}/runs.csv, summary.json, dispersion.png, touchdown.png, "
-          "propellant.png")
-    return 0
+    return brief
 
 
 def bench_montecarlo(runs: int | None = None) -> Any:

@@ -119,6 +119,37 @@ def run_campaign(campaign: Campaign, *, runs: int, seed: int, out: Path,
     return summary
 
 
+def report_campaign(out: Path, into: Path | None = None) -> dict[str, Any]:
+    """Summarise the finished runs of the campaign in ``out`` (running, interrupted or done)
+    without running anything: the summary, table and plots of those runs, written to
+    ``into`` (default ``out/interim``, so a running campaign's own outputs are not touched).
+
+    Returns:
+        The summary, with ``finished_runs`` (how many rows) and ``highest_index``.
+
+    Raises:
+        CampaignError: ``out`` holds no campaign (no ``campaign.json``) or no finished run.
+    """
+    meta_path = out / "campaign.json"
+    if not meta_path.exists():
+        raise CampaignError(f"{out} holds no campaign (no campaign.json); give the --out "
+                            "folder of a campaign")
+    meta = json.loads(meta_path.read_text())
+    campaign = Campaign.from_mapping(meta["campaign"])
+    done = _done_indices(out / "runs.jsonl")
+    if not done:
+        raise CampaignError(f"{out} holds no finished run yet; report again once runs.jsonl "
+                            "has rows")
+    rows = [done[k] for k in sorted(done)]
+    summary = summarise(rows, campaign, int(meta["seed"]))
+    summary["finished_runs"] = len(rows)
+    summary["highest_index"] = rows[-1]["index"]
+    dest = into if into is not None else out / "interim"
+    dest.mkdir(parents=True, exist_ok=True)
+    write_outputs(dest, rows, summary)
+    return summary
+
+
 def _execute(cdict: dict[str, Any], seed: int, todo: list[int], workers: int | None,
              dask_address: str | None) -> Iterator[dict[str, Any]]:
     if not todo:

@@ -10,6 +10,7 @@ from ._campaign import Dispersions as Dispersions
 from ._campaign import run_one as run_one
 from ._execute import fly_only as fly_only
 from ._execute import k_table as k_table
+from ._execute import report_campaign as report_campaign
 from ._execute import rerun as rerun
 from ._execute import run_campaign as run_campaign
 from ._execute import summarise as summarise
@@ -21,5 +22,5 @@ from ._stats import mahalanobis_k as mahalanobis_k
 from .errors import CampaignError as CampaignError
 
 __all__ = ["LEVELS", "Campaign", "CampaignError", "Criteria", "Dispersions", "Ellipse",
-           "binomial_check", "ellipses", "fly_only", "k_table", "mahalanobis_k", "rerun",
-           "run_campaign", "run_one", "summarise"]
+           "binomial_check", "ellipses", "fly_only", "k_table", "mahalanobis_k", "report_campaign",
+           "rerun", "run_campaign", "run_one", "summarise"]

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +19,10 @@ from groundops.montecarlo.api import (
     binomial_check,
     ellipses,
     mahalanobis_k,
+    report_campaign,
     rerun,
     run_campaign,
+    summarise,
 )
 
 pytestmark = pytest.mark.timeout(900)
@@ -88,6 +92,34 @@ def test_same_seed_same_table_resume_and_dask(tmp_path: Path) -> None:
         run_campaign(SHORT, runs=3, seed=5, out=tmp_path / "d",
                      dask_address=cluster.scheduler_address, progress=False)
     assert _rows(tmp_path / "d") == ra
+
+
+def test_report_summarises_the_finished_runs_of_an_unfinished_campaign(tmp_path: Path) -> None:
+    """An interrupted campaign (two rows and a line cut mid-write): ``--report`` summarises
+    the two finished runs into OUT/interim exactly as a campaign of those runs would, and
+    leaves the campaign's own folder as it was; a folder without a campaign is refused."""
+    full = tmp_path / "full"
+    run_campaign(SHORT, runs=3, seed=5, out=full, workers=1, progress=False)
+    rows = _rows(full)
+    part = tmp_path / "part"
+    part.mkdir()
+    (part / "campaign.json").write_text((full / "campaign.json").read_text())
+    lines = [json.dumps(r) for r in (rows[2], rows[0])]
+    (part / "runs.jsonl").write_text("\n".join(lines) + "\n" + lines[0][:40])
+    before = sorted(p.name for p in part.iterdir())
+    proc = subprocess.run([sys.executable, "-m", "groundops", "montecarlo", "--out", str(part),
+                           "--report"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout[:proc.stdout.rindex("}") + 1])["finished_runs"] == 2
+    s = json.loads((part / "interim" / "summary.json").read_text())
+    expect = summarise([rows[0], rows[2]], SHORT, 5)
+    assert s["finished_runs"] == 2 and s["highest_index"] == 2
+    assert {k: s[k] for k in expect} == json.loads(json.dumps(expect))
+    for f in ("runs.csv", "dispersion.png", "touchdown.png", "propellant.png"):
+        assert (part / "interim" / f).stat().st_size > 0
+    assert sorted(p.name for p in part.iterdir()) == sorted(before + ["interim"])
+    with pytest.raises(CampaignError, match="no campaign"):
+        report_campaign(tmp_path / "nothing")
 
 
 def test_a_run_rerun_alone_as_a_rehearsal_is_bit_identical(tmp_path: Path) -> None:
