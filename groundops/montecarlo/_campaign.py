@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from .._yaml_file import read_mapping
 from .errors import CampaignError
 
 # The terrain keeps memoryviews on its arrays; let copies and pickles share the arrays' data.
@@ -157,15 +158,7 @@ class Campaign:
     @classmethod
     def from_file(cls, path: str | Path) -> Campaign:
         """From a YAML campaign file."""
-        import yaml
-
-        try:
-            data = yaml.safe_load(Path(path).read_text()) or {}
-        except (OSError, yaml.YAMLError) as exc:
-            raise CampaignError(f"cannot read campaign file {path}: {exc}") from exc
-        if not isinstance(data, dict):
-            raise CampaignError(f"campaign file {path} must hold a mapping")
-        return cls.from_mapping(data)
+        return cls.from_mapping(read_mapping(path, "campaign file", CampaignError))
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .._yaml_file import read_mapping
 from ..errors import ArgumentError
 from ._asrun import AsRunLog, to_html, to_markdown
 from ._library import Procedure, load
@@ -103,15 +104,7 @@ class Policy:
     @classmethod
     def from_file(cls, path: str | Path) -> Policy:
         """From a YAML (or JSON) file."""
-        import yaml
-
-        try:
-            data = yaml.safe_load(Path(path).read_text()) or {}
-        except (OSError, yaml.YAMLError) as exc:
-            raise ProcedureError(f"cannot read policy file {path}: {exc}") from exc
-        if not isinstance(data, dict):
-            raise ProcedureError(f"policy file {path} must hold a mapping")
-        return cls.from_mapping(data)
+        return cls.from_mapping(read_mapping(path, "policy file", ProcedureError))
 
     def answer(self, question: str, choices: list[str] | None) -> str:
         """The policy's answer to a prompt.
