@@ -20,6 +20,8 @@ from .dictionary import Dictionary, EventDef, ParameterDef
 #: A parameter not refreshed for this many of its packet's intervals is shown stale.
 STALE_INTERVALS = 3.0
 EVENT_MEMORY = 2000
+CLEARED_ALARM_MEMORY = 1000
+"""Cleared alarms kept for the history list (the oldest go first); open ones are always kept."""
 
 
 @dataclass
@@ -127,6 +129,7 @@ class TelemetryStore:
             for p in dictionary.parameters.values()}
         self.alarms: dict[int, Alarm] = {}
         self._active_alarm: dict[str, int] = {}
+        self._cleared_ids: deque[int] = deque()
         self._alarm_ids = itertools.count(1)
         self.events: deque[Event] = deque(maxlen=EVENT_MEMORY)
         self._event_ids = itertools.count(1)
@@ -296,8 +299,7 @@ class TelemetryStore:
                 return None
             alarm.in_limits, alarm.value, alarm.updated_ns = True, value, now_ns
             if alarm.state == "acknowledged":
-                alarm.state = "cleared"
-                del self._active_alarm[pdef.name]
+                self._clear(alarm)
             return alarm
         if alarm is None:
             alarm = Alarm(next(self._alarm_ids), pdef.name, state, value,
@@ -342,8 +344,7 @@ class TelemetryStore:
                     return None
                 alarm.in_limits, alarm.updated_ns = True, now_ns
                 if alarm.state == "acknowledged":
-                    alarm.state = "cleared"
-                    del self._active_alarm[name]
+                    self._clear(alarm)
                 return alarm
             if alarm is None:
                 alarm = Alarm(next(self._alarm_ids), name, severity, value, limit, now_ns,
@@ -370,10 +371,19 @@ class TelemetryStore:
                 alarm.state, alarm.acknowledged_by, alarm.acknowledged_ns = \
                     "acknowledged", user, now_ns
                 if alarm.in_limits:
-                    alarm.state = "cleared"
-                    self._active_alarm.pop(alarm.parameter, None)
+                    self._clear(alarm)
                 alarm.updated_ns = now_ns
             return alarm
+
+    def _clear(self, alarm: Alarm) -> None:
+        """Acknowledged and back in limits: cleared; the history keeps the newest
+        :data:`CLEARED_ALARM_MEMORY` cleared alarms (caller holds the lock)."""
+        alarm.state = "cleared"
+        if self._active_alarm.get(alarm.parameter) == alarm.id:
+            del self._active_alarm[alarm.parameter]
+        self._cleared_ids.append(alarm.id)
+        while len(self._cleared_ids) > CLEARED_ALARM_MEMORY:
+            self.alarms.pop(self._cleared_ids.popleft(), None)
 
     def alarm_list(self, *, include_cleared: bool = False) -> list[dict[str, Any]]:
         """Alarms, newest first."""

@@ -72,3 +72,34 @@ def test_staleness_and_events():
     ev = st.add_onboard_event(D.events["TC_REJECTED"], {"service": 3, "subtype": 31,
                                                         "code": 0x0201}, 5, 6)
     assert "0x0201" in ev.message and st.event_list()[0]["name"] == "TC_REJECTED"
+
+
+def test_the_cleared_alarm_history_is_bounded_and_open_alarms_are_kept():
+    """A parameter that goes out of limits, is acknowledged and comes back, again and again
+    (and a link alarm doing the same): the history keeps the newest CLEARED_ALARM_MEMORY
+    cleared alarms, newest first, and never drops an open one."""
+    from groundops.telemetry import CLEARED_ALARM_MEMORY
+
+    st = TelemetryStore(D)
+    _, held = st.update_packet("GNC", _gnc(rate_y_dps=1.5), 0, 0)       # stays open throughout
+    n = CLEARED_ALARM_MEMORY + 50
+    t = 1
+    for _ in range(n):
+        _, a = st.update_packet("GNC", _gnc(rate_x_dps=1.5, rate_y_dps=1.5), t, t)
+        st.acknowledge(a[0].id, "op", t + 1)
+        st.update_packet("GNC", _gnc(rate_y_dps=1.5), t + 2, t + 2)
+        link = st.condition_alarm("link", True, severity="warning", value="LOS",
+                                  limit="AOS", now_ns=t + 3)
+        st.acknowledge(link.id, "op", t + 4)
+        st.condition_alarm("link", False, severity="warning", value="AOS", limit="AOS",
+                           now_ns=t + 5)
+        t += 6
+    hist = st.alarm_list(include_cleared=True)
+    cleared = [a for a in hist if a["state"] == "cleared"]
+    assert len(cleared) == CLEARED_ALARM_MEMORY
+    assert [a["id"] for a in cleared] == sorted((a["id"] for a in cleared), reverse=True)
+    assert max(a["id"] for a in cleared) == 1 + 2 * n              # the newest is kept
+    assert [a["parameter"] for a in st.alarm_list()] == ["rate_y_dps"]
+    assert st.alarm_list()[0]["id"] == held[0].id
+    _, a = st.update_packet("GNC", _gnc(rate_x_dps=1.5, rate_y_dps=1.5), t, t)
+    assert a[0].id == 2 + 2 * n and a[0].state == "active"         # ids go on
