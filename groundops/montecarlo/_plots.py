@@ -33,13 +33,20 @@ def plot_all(out: Path, rows: list[dict[str, Any]], summary: dict[str, Any]) -> 
                                     fill=False, color=col, lw=1.5,
                                     label=f"{100 * el['p']:.2f} % (k = {el['k']:.3f}): "
                                           f"{100 * el['fraction']:.1f} % inside"))
+    miss_max = summary.get("campaign", {}).get("criteria", {}).get("miss_max_m")
+    if miss_max:
+        from matplotlib.patches import Circle
+
+        ax.add_patch(Circle((0.0, 0.0), miss_max, fill=False, color="0.4", ls="--", lw=1,
+                            label=f"{miss_max:.0f} m from the target (criterion)"))
     ax.plot([0], [0], "k+", ms=14, label="target")
     ax.set_xlabel("east of target, m")
     ax.set_ylabel("north of target, m")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper right")
-    ax.set_title(f"Landing dispersion, {len(landed)} of {len(rows)} runs landed")
+    interim = " (finished so far)" if "finished_runs" in summary else ""
+    ax.set_title(f"Landing dispersion, {len(landed)} of {len(rows)} runs landed{interim}")
     files.append(_save(fig, out / "dispersion.png"))
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4.5))
     if landed:
