@@ -62,13 +62,28 @@ sphere, inertial):
 
 Downrange is the great-circle arc on the mean sphere (R·θ) from the sub-vehicle point at PDI.
 
+The configuration actually flown differs from these defaults: the pre-descent plan
+(:func:`groundops.predescent.build_plan`) calls :func:`plan_braking` with
+``groundops.predescent.PLAN_VEHICLE`` and ``PLAN_ENTRY``, PDI 70 s before the perilune:
+
+* vehicle: the main engine plus 330 N of RCT thrust, 460..790 N. The RCT share is that of all
+  16 RCTs, the 8 inner-ring ones (176 N along +Z) and both outer blocks of 4 (the active one
+  off-modulated, the passive one held on, ≈ 173 N along +Z), lumped as 16 × 20.625 N at the RCT
+  Isp; not the issue's "main engine plus inner RCTs" (460..636 N, this module's default);
+* Approach entry 7.0 km, 870 m/s horizontal, −20 m/s vertical (chosen for the Approach
+  guidance's thrust margin, docs/montecarlo.md);
+* result (450 kg at PDI): Braking ≈ 534 s over ≈ 712 km, the thrust above 636 N in its second
+  part, up to the 790 N bound.
+
 Uplink table (:meth:`BrakingProfile.to_uplink_rows`): one row per collocation node, at most
 :data:`MAX_ROWS` (64), each ``{"index": u16, "t_s": f32, "pitch_deg": f32, "thrust_n": f32}``:
 
 * ``t_s``: time from PDI (first row 0, strictly increasing);
 * ``pitch_deg``: pitch as above;
-* ``thrust_n``: total commanded thrust (main engine + inner RCTs). The onboard thruster
-  management turns it into the inner-RCT duty ``(thrust_n − 460)/(8·22)``.
+* ``thrust_n``: total commanded thrust (main engine + RCTs). The onboard thruster
+  management turns the excess over 460 N into the inner-RCT duty ``(thrust_n − 460)/(8·22)``
+  up to 636 N, and above that into the outer blocks' share (active block off-modulated, passive
+  block held on; ``onboard_sim.fsw.descent.ThrustManager``).
 
 Values are rounded to IEEE-754 binary32 when the profile is built, so what the telecommand
 carries is bit-identical to the table checksummed here. Between rows the onboard interpolates

@@ -39,9 +39,17 @@ class LandingTarget:
 
 PLAN_VEHICLE = Vehicle(main_thrust_n=460.0, main_isp_s=315.0, rct_thrust_n=20.625,
                        rct_isp_s=290.0, n_inner_rct=16)
-"""Propulsion the braking plan may use: the 460 N main engine plus all 16 inner-ring RCTs
-modulated up to 330 N together (460..790 N; onboard the FSW accepts up to 810 N and keeps the
-rest for attitude control)."""
+"""Propulsion the braking plan flies: the 460 N main engine steady on plus up to 330 N of RCT
+thrust (460..790 N). The lander has 8 inner-ring RCTs (22 N along +Z, 176 N) and two outer
+blocks of 4 (22 N canted 10°, 21.7 N along +Z each); the onboard thrust manager
+(``onboard_sim.fsw.descent.ThrustManager``) fills a demand with the inner ring first, then the
+active outer block off-modulated, then the passive block held on, ≈ 348 N of axial RCT thrust
+in all (460..≈ 808 N). The planner lumps those 16 RCTs into ``n_inner_rct=16`` of 20.625 N at
+the RCT Isp: 330 N, below the onboard's 348 N so that the off-modulated block keeps headroom
+for attitude torques. So the flown plan uses the outer blocks too, not the "main engine plus
+inner RCTs" (460..636 N, :class:`groundops.braking.Vehicle`'s default) of the issue; the
+fuel-optimal profile to :data:`PLAN_ENTRY` does fly above 636 N (up to the 790 N bound) in the
+second part of Braking."""
 PLAN_ENTRY = ApproachEntry(alt_m=7_000.0, v_h_mps=870.0, v_r_mps=-20.0)
 """Approach entry the braking plan targets (altitude above the mean sphere). 870 m/s, not
 900: with PDI :data:`PDI_BEFORE_PERILUNE_S` before the perilune the D'Souza law asks 99 % of

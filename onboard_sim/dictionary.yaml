@@ -505,6 +505,13 @@ packets:
       - {name: nav_vh_mps, type: f32, unit: m/s, description: Navigation horizontal speed.}
       - {name: nav_vv_mps, type: f32, unit: m/s, description: Navigation vertical speed (up positive).}
       - {name: nav_range_to_target_m, type: f32, unit: m, description: Ground range to the landing target.}
+      - {name: nav_r_BM_I_x_m, type: f64, unit: m, description: "Navigation position X, Moon-centred inertial frame (NaN before NAV_LOAD_OD)."}
+      - {name: nav_r_BM_I_y_m, type: f64, unit: m, description: Navigation position Y (inertial).}
+      - {name: nav_r_BM_I_z_m, type: f64, unit: m, description: Navigation position Z (inertial).}
+      - {name: nav_v_BM_I_x_mps, type: f32, unit: m/s, description: "Navigation velocity X, Moon-centred inertial frame (NaN before NAV_LOAD_OD)."}
+      - {name: nav_v_BM_I_y_mps, type: f32, unit: m/s, description: Navigation velocity Y (inertial).}
+      - {name: nav_v_BM_I_z_mps, type: f32, unit: m/s, description: Navigation velocity Z (inertial).}
+      - {name: nav_mass_est_kg, type: f32, unit: kg, description: "Descent mass estimate (IMU and propulsion model; NaN before NAV_LOAD_OD)."}
       - {name: t_go_s, type: f32, unit: s, description: Guidance time to go.}
       - {name: thrust_cmd_n, type: f32, unit: N, description: Commanded total thrust.}
       - name: prop_kg

@@ -210,7 +210,8 @@ class Spacecraft:
         Descent (issue 4, :mod:`onboard_sim.fsw.descent`): descent_phase (NONE, PRE_DESCENT,
         BRAKING, APPROACH, TURN, TERMINAL, VERTICAL, FREE_FALL, LANDED), nav_alt_m (inertial
         navigation above the onboard terrain model), nav_vh_mps, nav_vv_mps (surface-relative,
-        up positive), nav_range_to_target_m, t_go_s (Braking: to the end of the table;
+        up positive), nav_range_to_target_m, nav_r_BM_I_x/y/z_m, nav_v_BM_I_x/y/z_mps (the
+        inertial navigation state, frame I; NaN before it starts), nav_mass_est_kg, t_go_s (Braking: to the end of the table;
         Approach: D'Souza t_go), thrust_cmd_n, prop_kg (book-kept propellant), llrf_active,
         llrf_range_m, llrf_valid, llrf1_healthy, llrf2_healthy, slrf_valid_count, tdd_alt_m
         (terminal filter: footpad clearance above the SLRF ground plane), tdd_vv_mps,

@@ -1753,6 +1753,7 @@ class DescentGnc:
             "nav_vh_mps": vh,
             "nav_vv_mps": vv,
             "nav_range_to_target_m": rng,
+            **self._nav_state_telemetry(),
             "t_go_s": self.t_go_s,
             "thrust_cmd_n": self.thrust_cmd_n,
             "prop_kg": self.propellant_kg,
@@ -1768,6 +1769,15 @@ class DescentGnc:
             "predescent_steps": self.steps,
             **self._lds_telemetry(),
         }
+
+    def _nav_state_telemetry(self) -> dict[str, float]:
+        """The DESCENT packet's navigation state: inertial position (m) and velocity (m/s),
+        frame I, and the mass estimate (kg); NaN before inertial navigation starts."""
+        nav = self.nav
+        r, v = (nav.r, nav.v) if nav is not None else ((math.nan,) * 3, (math.nan,) * 3)
+        return {"nav_r_BM_I_x_m": r[0], "nav_r_BM_I_y_m": r[1], "nav_r_BM_I_z_m": r[2],
+                "nav_v_BM_I_x_mps": v[0], "nav_v_BM_I_y_mps": v[1], "nav_v_BM_I_z_mps": v[2],
+                "nav_mass_est_kg": self.mass_kg}
 
     def _lds_telemetry(self) -> dict[str, float | int | bool | str | bytes]:
         """The LDS / LDS_THUMB packets' parameters (issue 7)."""

@@ -274,3 +274,48 @@ def test_flyout_does_not_depend_on_the_orbit_plane(prof, sim):
     assert tilted.downrange_m == pytest.approx(sim.final.downrange_m, abs=1e-3)
     assert tilted.v_h_mps == pytest.approx(sim.final.v_h_mps, abs=1e-6)
     assert tilted.v_r_mps == pytest.approx(sim.final.v_r_mps, abs=1e-6)
+
+
+def test_the_flown_plan_converges_within_the_uplink_limits():
+    """The profile the pre-descent actually uplinks (``build_plan`` with ``PLAN_VEHICLE`` and
+    ``PLAN_ENTRY``, PDI 70 s before perilune, from the S4 orbit): converged, every row inside
+    the BRAKING_ROW telecommand's ranges and the onboard table's checks (size, order, thrust
+    range, CRC), and a Braking of 500 s ± 15 %."""
+    from groundops.dictionary import load
+    from groundops.planner import OdState
+    from groundops.predescent import PLAN_ENTRY, PLAN_VEHICLE, build_plan
+    from onboard_sim.actuators import lander_rct_layout
+    from onboard_sim.fsw.descent import DescentConfig, ThrustManager
+    from onboard_sim.fsw.predescent import BrakingTable
+    from onboard_sim.scenarios import build_scenario
+
+    s4 = build_scenario("descent-orbit", np.random.default_rng(0))
+    od = OdState(s4.epoch_ns, tuple(s4.state[:3]), tuple(s4.state[3:6]))
+    plan = build_plan(od, mass_kg=450.0)
+    prof = plan.profile
+    assert prof.solver.success, prof.solver.message
+    assert prof.solver.max_defect < 1e-8
+    assert prof.vehicle == PLAN_VEHICLE and prof.entry == PLAN_ENTRY
+    assert (PLAN_VEHICLE.t_min_n, PLAN_VEHICLE.t_max_n) == (460.0, 790.0)
+    assert 425.0 <= prof.duration_s <= 575.0, prof.duration_s
+    # The flown profile uses more than the main engine plus inner ring (636 N) can give.
+    assert max(r.thrust_n for r in prof.rows) > 636.0
+    rows = [args for name, args in plan.commands if name == "BRAKING_ROW"]
+    assert len(rows) == len(prof.rows) <= b.MAX_ROWS
+    cmd = load().commands["BRAKING_ROW"]
+    for args in rows:
+        cmd.encode_args(args)                  # ArgumentError if outside the TC ranges
+        assert PLAN_VEHICLE.t_min_n - 1e-3 <= args["thrust_n"] <= PLAN_VEHICLE.t_max_n + 1e-3
+    # The onboard table's own checks, at the onboard thrust range (main engine + every RCT's
+    # axial share, the active block off-modulated).
+    cfg = DescentConfig()
+    specs = lander_rct_layout()
+    tm = ThrustManager(specs, cfg.me_thrust_n, cfg.offmod_duty, n_sub=10)
+    blocks = {k: [s.index for s in specs if s.block == k] for k in (0, 1, 2)}
+    hi = cfg.me_thrust_n + tm.rct_range_n(blocks[0], blocks[1], blocks[2])
+    assert hi >= PLAN_VEHICLE.t_max_n
+    table = BrakingTable((cfg.me_thrust_n, hi))
+    for args in rows:
+        table.load_row(args["index"], args["t_s"], args["pitch_deg"], args["thrust_n"])
+    commit = next(args for name, args in plan.commands if name == "BRAKING_COMMIT")
+    table.commit(commit["n_rows"], commit["crc32"], commit["pdi_obt_s"])

@@ -23,6 +23,31 @@ def test_packaged_dictionary_loads():
     assert d.packets["GNC"].layout.size == 1 + 16 + 6 + 4 + 1 + 4 + 2 + 1
 
 
+def test_descent_packet_carries_the_navigation_state_at_10_hz():
+    """Issue 4: descent telemetry at ≥ 10 Hz with phase, altitude, speeds, t_go, thrust,
+    propellant and the navigation state (MCI position f64 as in ORBIT, velocity f32, the mass
+    estimate), byte-exact through the packet codec."""
+    d = load()
+    pk = d.packets["DESCENT"]
+    assert pk.interval_ms == 100
+    names = [p.name for p in pk.parameters]
+    nav = ["nav_r_BM_I_x_m", "nav_r_BM_I_y_m", "nav_r_BM_I_z_m", "nav_v_BM_I_x_mps",
+           "nav_v_BM_I_y_mps", "nav_v_BM_I_z_mps", "nav_mass_est_kg"]
+    for n in ("descent_phase", "nav_alt_m", "nav_vh_mps", "nav_vv_mps", "t_go_s",
+              "thrust_cmd_n", "prop_kg", *nav):
+        assert n in names, n
+    units = {p.name: (p.type, p.unit) for p in pk.parameters}
+    assert [units[n] for n in nav] == [("f64", "m")] * 3 + [("f32", "m/s")] * 3 + [("f32", "kg")]
+    # the 18 parameters before (enum u8, 10 f32, 4 bool, 2 u8, u16: 49 bytes) + 3 f64 + 4 f32
+    assert pk.layout.size == 49 + 24 + 16
+    values = {p.name: 0 for p in pk.parameters}
+    values.update(descent_phase="BRAKING", nav_r_BM_I_x_m=1_750_123.456789,
+                  nav_v_BM_I_z_mps=-1234.5, nav_mass_est_kg=447.25)
+    out = pk.decode(pk.encode(values))
+    assert out["nav_r_BM_I_x_m"][1] == 1_750_123.456789        # f64: no rounding
+    assert out["nav_v_BM_I_z_mps"][1] == -1234.5 and out["nav_mass_est_kg"][1] == 447.25
+
+
 def _broken(tmp_path: Path, edit) -> Path:
     doc = yaml.safe_load(DEFAULT_DICTIONARY.read_text())
     edit(doc)

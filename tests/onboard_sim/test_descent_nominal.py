@@ -13,6 +13,16 @@ Paper ("Descent GNC", "Braking, Approach and Turn phase simulation", "Terminal D
 simulation"): Braking ≈ 500 s over ≈ 650 km, the inertial speed roughly halved; Approach
 ≈ 450 s; altitude from ≈ 15 km above the site to ≈ 150 m in ≈ 850 s; touchdown lateral
 < 0.5 m/s, vertical < 1 m/s, body rates < 1 deg/s; landing dispersion < 1 km.
+
+Deviation from the paper's timeline (stated, not hidden by the bounds): the measured nominal
+run takes PDI → Turn 1035 s, against the paper's "≈ 850 s" (+22 %) and its own 500 s + 450 s =
+950 s for the two phases (+9 %); Braking lasts 534 s over 712 km and the Approach 501 s over
+≈ 211 km of ground track, not the paper's last 150 km. The cause is a deliberate choice of the
+ground plan (``groundops.predescent``): PDI 70 s before perilune (``PDI_BEFORE_PERILUNE_S``)
+and an Approach entry at 870 m/s (``PLAN_ENTRY``), which leave the Approach guidance thrust
+margin (the "saturated Approach guidance" finding of docs/montecarlo.md); a PDI at perilune
+with a faster Approach entry is nearer the paper's timeline but saturates. The tests below
+therefore bound PDI → Turn by the paper's phase sum + 15 %, not by 850 s.
 """
 
 from __future__ import annotations
@@ -79,8 +89,11 @@ def test_approach_lasts_about_450_s_and_ends_near_150_m(run):
     # the altitude history: ≈ 15 km above the site at PDI, ≈ 150 m about 850 s later
     assert 14e3 <= s["alt_pdi_site_m"] <= 16e3, s["alt_pdi_site_m"]
     # The paper gives ≈ 850 s for this (Fig. 20) but ≈ 500 s + 450 s for the two phases in
-    # its text: the bound spans 850 s − 20 % to (500 + 450) s + 15 %.
-    assert 0.8 * 850.0 <= s["pdi_to_turn_s"] <= 1.15 * (500.0 + 450.0), s["pdi_to_turn_s"]
+    # its text. What is claimed is the phase sum ± 15 % (807.5 … 1092.5 s): measured 1035 s,
+    # 22 % above the 850 s (module docstring: the PDI 70 s before perilune, chosen for the
+    # Approach thrust margin).
+    assert 0.85 * (500.0 + 450.0) <= s["pdi_to_turn_s"] <= 1.15 * (500.0 + 450.0), \
+        s["pdi_to_turn_s"]
 
 
 def test_touchdown_within_the_paper_bounds(run):
@@ -173,3 +186,70 @@ def test_rotated_about_z_to_the_landing_azimuth(run):
 
     c = sum(p * q for p, q in zip(horiz(x), horiz(sun)))
     assert math.degrees(math.acos(max(-1.0, min(1.0, c)))) < 10.0
+
+
+def _cycles(rec, *phases):
+    return [c for c in rec.cycles if c.phase in phases]
+
+
+def test_mass_and_com_estimates_track_the_truth_in_braking_and_approach(run):
+    """Paper: "Estimates of the vehicle mass and CG are computed using IMU measurements and
+    known propulsion system performance parameters". The F/a estimate divides the *commanded
+    nominal* force by the sensed acceleration; once the RCTs assist (from ≈ 240 s after PDI)
+    the pulsed RCTs give less than nominal, and the estimate over-reads by ≈ 9.5 kg: measured
+    worst 2.82 % in Braking and 3.11 % (8.5 kg) in the Approach, 800 s after PDI. The bounds
+    are 3 % in Braking and 3.5 % in the Approach; the CoM estimate (tank model at the book-kept
+    propellant, against the truth with slosh) stays within 2.4 mm, bound 5 mm."""
+    _, rec, _ = run
+    for phase, bound in (("BRAKING", 0.03), ("APPROACH", 0.035)):
+        cyc = _cycles(rec, phase)
+        assert len(cyc) > 4000, phase
+        worst_mass = max(abs(c.mass_est_kg - c.mass_true_kg) / c.mass_true_kg for c in cyc)
+        worst_cm = max(c.cm_err_m for c in cyc)
+        print(f"\n{phase}: mass estimate within {100 * worst_mass:.2f} %, CoM within "
+              f"{1000 * worst_cm:.2f} mm")
+        assert worst_mass < bound, (phase, worst_mass)
+        assert worst_cm < 0.005, (phase, worst_cm)
+
+
+def test_braking_main_engine_steady_inner_ring_pulsed_and_turn_unpowered(run):
+    """Braking: the main engine steady on (no toggle) and the inner ring pulsed for the residual
+    thrust above the engine's 460 N (``ThrustManager``); Turn: the main engine off, the RCTs
+    carry the vehicle."""
+    _, rec, _ = run
+    braking = _cycles(rec, "BRAKING")
+    assert braking and all(c.me_on for c in braking)
+    pulsed = sum(c.inner_partial > 0 for c in braking) / len(braking)
+    assert pulsed > 0.25, pulsed          # audit: 57.8 % of the cycles
+    assert sum(c.inner_on_ns for c in braking) > 0
+    turn = _cycles(rec, "TURN")
+    assert turn and not any(c.me_on for c in turn)
+    assert all(c.inner_on_ns > 0 for c in turn)
+
+
+def test_terminal_main_engine_pulsed_then_cut_off_then_free_fall(run):
+    """Paper: the main engine in pulse mode with the RCTs for the sink rate, main-engine
+    cut-off about 2 m, RCT cut-off about 1 m, free fall. The cut-offs act on the terminal
+    filter's footpad clearance (``DescentConfig.me_cutoff_m`` 1.3 m and ``rct_cutoff_m``
+    0.15 m); the SLRFs sit 0.70 m above the pads, so these are 2.0 m and 0.85 m of sensor
+    height (module docstring of ``onboard_sim.fsw.descent``)."""
+    from onboard_sim.fsw.descent import DescentConfig
+
+    cfg = DescentConfig()
+    _, rec, _ = run
+    powered = _cycles(rec, "TERMINAL", "VERTICAL")
+    toggles = sum(a.me_on != b.me_on for a, b in zip(powered, powered[1:]))
+    assert toggles > 10, toggles           # pulse mode (audit: 68 + 20 toggles)
+    on_h = [c.clearance_m for c in powered if c.me_on and math.isfinite(c.clearance_m)]
+    assert on_h and min(on_h) > cfg.me_cutoff_m, min(on_h)
+    # after the main-engine cut-off nothing but the RCTs until the RCT cut-off
+    assert not any(c.me_on for c in _cycles(rec, "FREE_FALL", "LANDED"))
+    ff = _cycles(rec, "FREE_FALL")
+    assert ff, "no free fall"
+    # FREE_FALL starts in the cycle the clearance first reads ≤ rct_cutoff_m: at most one
+    # cycle of sink (< 1 m/s × 0.1 s) below it
+    h_ff = ff[0].clearance_m
+    assert cfg.rct_cutoff_m - 0.1 <= h_ff <= cfg.rct_cutoff_m, h_ff
+    assert all(c.inner_on_ns == 0 and not c.me_on for c in ff)
+    print(f"\nlast main-engine pulse at {min(on_h):.2f} m clearance, free fall from "
+          f"{h_ff:.2f} m clearance ({h_ff + 0.70:.2f} m SLRF height), {len(ff)} cycles")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -36,6 +37,25 @@ def pdi_spacecraft(od_seed: int | str | None = SCENARIO_OD, seed: int = 0) -> Sp
     return Spacecraft.from_init(init, seed)
 
 
+class CycleSample(NamedTuple):
+    """One FSW cycle of a recorded descent: what the thrust and mass tests check."""
+
+    t_s: float
+    phase: str
+    me_on: bool
+    """Main-engine valve commanded on for the cycle."""
+    inner_partial: int
+    """Inner-ring RCTs with an on-time strictly inside the cycle (pulsed)."""
+    inner_on_ns: int
+    """Total inner-ring on-time of the cycle, ns."""
+    clearance_m: float
+    """Terminal filter footpad clearance (``tdd_alt_m``), m; NaN before the filter starts."""
+    mass_est_kg: float
+    mass_true_kg: float
+    cm_err_m: float
+    """|onboard CoM estimate − truth CoM (slosh included)|, structural frame, m."""
+
+
 @dataclass
 class FlightRecord:
     """What a run to touchdown recorded."""
@@ -47,6 +67,8 @@ class FlightRecord:
     truth_end: dict | None = None
     tm_end: dict | None = None
     samples: list = field(default_factory=list)
+    cycles: list = field(default_factory=list)
+    """A :class:`CycleSample` per FSW cycle in Descent mode."""
     wall_s: float = 0.0
     sim_s: float = 0.0
 
@@ -79,6 +101,8 @@ def fly(sc: Spacecraft, pdi_obt_ns: int, site, *, max_s: float = 1900.0, hooks=N
     fsw_p = sc.fsw_period_ns
     veh = sc.vehicle
     next_sample = 0.0
+    desc = sc.fsw.descent
+    inner = tuple(spec.index for spec in desc.specs if spec.block == 0)
     while veh.time_ns < end:
         if veh.time_ns % fsw_p == 0:
             t = veh.time_ns * 1e-9
@@ -89,6 +113,15 @@ def fly(sc: Spacecraft, pdi_obt_ns: int, site, *, max_s: float = 1900.0, hooks=N
                 if name == "DESCENT_PHASE":
                     rec.phase_t_s[args["phase"]] = t
                     rec.phase_truth[args["phase"]] = site_frame_truth(sc.truth(), site)
+            if sc.mode in ("DESCENT", "LANDED"):
+                cmd = sc.fsw.last_command
+                on = [cmd.on_time_ns[j] for j in inner]
+                cm_t = veh.cm_B_m()
+                rec.cycles.append(CycleSample(
+                    t, desc.phase.value, bool(cmd.main_engine_on),
+                    sum(1 for x in on if 0 < x < fsw_p), sum(on),
+                    desc.kf.h if desc.kf.initialised else math.nan, desc.mass_kg,
+                    veh.mass.mass_kg, norm([a - b for a, b in zip(desc.cm_B_m, cm_t)])))
             if t >= next_sample:
                 next_sample = t + sample_s
                 tr = sc.truth()
