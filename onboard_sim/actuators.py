@@ -158,7 +158,8 @@ class ThrusterBank:
     build-up, minimum opening), so short pulses give less impulse per kilogram.
 
     Failure flags (truth, invisible to the FSW): ``failed_off[i]`` never fires; ``stuck_on[i]``
-    fires continuously whatever is commanded (until propellant runs out).
+    fires continuously whatever is commanded (until propellant runs out). The FSW sees their
+    effect only through the firing confirmations (:meth:`confirmation_mask`).
 
     Args:
         specs: Thruster layout.
@@ -260,6 +261,31 @@ class ThrusterBank:
     def clear_command(self) -> None:
         """Command every thruster off."""
         self._sched = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(1, dtype=np.int64))
+
+    def confirmation_mask(self) -> int:
+        """Firing confirmations of the current schedule (the chamber-pressure switches).
+
+        Bit i is set when RCT i fires during the schedule: it has commanded on-time (or is
+        stuck on), is not failed off, and propellant is available. Read at the start of the
+        next FSW cycle, it confirms the previous cycle's commands. No noise and no random draw:
+        the switch closes within the first millisecond of a pulse (thrust starts at 40 % of
+        the steady value, pulse model), well before the shortest 5 ms opening ends.
+
+        Returns:
+            16-bit mask, bit i = RCT i.
+        """
+        if not self.propellant_available:
+            return 0
+        sj, sf, _ = self._sched
+        mask = 0
+        for j in set(sj[sf > 0.0].tolist()):
+            mask |= 1 << j
+        for i in range(self.n):
+            if self.stuck_on[i]:
+                mask |= 1 << i
+            if self.failed_off[i]:
+                mask &= ~(1 << i)
+        return mask
 
     def flags(self) -> tuple[np.ndarray, np.ndarray]:
         """(failed_off, stuck_on) as (n,) bool arrays (for the compiled step)."""

@@ -381,6 +381,7 @@ enumerations:
   descent_phase: {NONE: 0, PRE_DESCENT: 1, BRAKING: 2, APPROACH: 3, TURN: 4, TERMINAL: 5, VERTICAL: 6, FREE_FALL: 7, LANDED: 8}
   event_cause: {COMMANDED: 0, AUTONOMOUS: 1}
   safe_reason: {SUN_DEVIATION: 0, SUN_LOST: 1}
+  thruster_declare_reason: {GROUND: 0, NO_FIRING: 1, UNCOMMANDED_FIRING: 2}
   dvs_state: {IDLE: 0, CONFIGURED: 1, ARMED: 2, FWD_SLEW: 3, SETTLE: 4, BURN: 5, REV_SLEW: 6, COMPLETE: 7, ABORTED: 8}
   dv_engine: {MAIN: 0, RCT: 1}
   burn_end_reason: {DV: 0, TIMER: 1, OTHER: 2}
@@ -422,6 +423,8 @@ packets:
       - {name: att_err_deg, type: f32, unit: deg, description: Attitude error to the current target.}
       - {name: thr_on_mask, type: u16, description: "Bit i set: RCT i fired in the last control cycle."}
       - {name: thr_active_block, type: u8, description: Active outer RCT block (1 or 2).}
+      - {name: thr_failed_mask, type: u16, description: "Bit i set: RCT i is declared failed (by the ground or the thruster FDIR)."}
+      - {name: thr_confirm_mask, type: u16, description: "Bit i set: RCT i's firing confirmation (chamber-pressure switch) closed in the previous control cycle."}
 
   - name: ORBIT
     sid: 2
@@ -648,10 +651,12 @@ events:
   - id: 17
     name: THRUSTER_DECLARED
     severity: medium
-    description: A thruster was declared failed or healthy.
+    description: A thruster was declared failed or healthy, by the ground or autonomously by the thruster FDIR.
     args:
       - {name: index, type: u8}
       - {name: failed, type: bool}
+      - {name: autonomous, type: bool}
+      - {name: reason, type: enum, enum: thruster_declare_reason}
   - id: 18
     name: PREDESCENT_STEP
     severity: info

@@ -189,7 +189,8 @@ class Spacecraft:
         Keys: gnc_mode, q_BI_w/x/y/z, rate_x/y/z_dps, sun_angle_deg (NaN without Sun),
         sun_valid, att_err_deg (NORMAL: 3-axis error to the Sun-pointing target; SAFE: CASS
         Sun-pointing error, NaN while searching; RATE_SAFE: NaN), thr_on_mask (commands of the
-        latest cycle), thr_active_block, fdir_sun_enabled, fdir_rate_enabled,
+        latest cycle), thr_active_block, thr_failed_mask (declared failures), thr_confirm_mask
+        (RCT firing confirmations of the previous cycle), fdir_sun_enabled, fdir_rate_enabled,
         r_BM_I_x/y/z_m, v_BM_I_x/y/z_mps, altitude_m (onboard navigation: the uploaded state
         propagated on point-mass gravity plus commanded ΔV; no onboard orbit measurement yet),
         fuel_kg (book-keeping), battery_soc_pct, solar_power_w; extras: star_valid,
@@ -271,7 +272,9 @@ class Spacecraft:
         A declared failure in the active outer block hands attitude control to the other block
         (event BLOCK_SWITCH) if that block has no declared failure; a declared inner-ring
         failure also takes its matched opposite thruster out of Δv burns. Event
-        THRUSTER_DECLARED {index, failed} at the next FSW cycle.
+        THRUSTER_DECLARED {index, failed, autonomous False, reason GROUND} at the next FSW
+        cycle (the thruster FDIR declares with autonomous True, reason NO_FIRING or
+        UNCOMMANDED_FIRING).
 
         Raises:
             CommandRejected: code 0x0502 for an index outside 0..15.

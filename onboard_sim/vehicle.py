@@ -320,6 +320,8 @@ class SensorFrame:
         lds: Descent-camera output (measurement model), or None.
         lds_frames: The cameras' truth poses at this sample, rendered on demand
             (:class:`onboard_sim.cameras.LdsFrames`), or None (``lds_source`` "model").
+        rct_confirm_mask: RCT firing confirmations (chamber-pressure switches) of the cycle
+            that just ended, bit i = RCT i fired, or None (not measured: no thruster FDIR).
     """
 
     t_ns: int
@@ -333,6 +335,7 @@ class SensorFrame:
     slrf: tuple[RangeReading, RangeReading, RangeReading, RangeReading] | None = None
     lds: LdsReading | None = None
     lds_frames: LdsFrames | None = None
+    rct_confirm_mask: int | None = None
 
 
 MASS_UPDATE_KG = 0.01
@@ -1038,7 +1041,8 @@ class Vehicle:
                 C_MB = np.array(M) @ np.array(q_to_dcm(q))
                 lds_frames = self.lds_cameras.snapshot(t, mat_vec(M, r), C_MB, cm)
         return SensorFrame(self.time_ns, gyro, cass, star, self.solar_power_w,
-                           self.battery_soc_pct, imu, llrf, slrf, lds, lds_frames)
+                           self.battery_soc_pct, imu, llrf, slrf, lds, lds_frames,
+                           self.thrusters.confirmation_mask())
 
     def _update_power(self, sun_B: Vec3, lit: bool, sun_dist_m: float) -> None:
         p = self.config.power

@@ -62,6 +62,7 @@ CoM and inertia come from the tank model at the estimated propellant
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections import deque
@@ -1419,6 +1420,7 @@ class DescentGnc:
         assert nav is not None and self.target is not None
         now = t_ns * 1e-9
         r, v, g, r_M = self.site_frame(now)
+        self._limit_approach_thrust(inner_pairs, active, passive)
         out = self.guidance.step(now, r, v, g, self.mass_kg)
         self.t_go_s = out.t_go_s
         alt_site = norm(r_M) - (R_MOON_M + self.target.elevation_m)
@@ -1427,6 +1429,24 @@ class DescentGnc:
         d_I = self.site_to_I(out.thrust_dir_unit, now)
         q = thrust_attitude(d_I, cross(nav.r, nav.v))
         return self._thrust_out(q, out.thrust_cmd_n, True, inner_pairs, active, passive)
+
+    def _limit_approach_thrust(self, inner_pairs: Sequence[tuple[int, int]],
+                               active: Sequence[int], passive: Sequence[int]) -> None:
+        """Hold the Approach guidance's thrust ceiling under what the thrusters still give.
+
+        A declared RCT failure removes thrust (the passive block, or an inner pair): the
+        guidance must plan with the smaller ceiling, else it asks for thrust the allocation
+        clips and the trajectory it predicts is not flown. With every thruster healthy the
+        ceiling stays the nominal one (the configuration is not touched).
+        """
+        cap_n = self.config.me_thrust_n + self.thrust.rct_range_n(
+            [j for p in inner_pairs for j in p], active, passive)
+        if cap_n >= self.thrust_range_n[1] - 1e-6:
+            return
+        top = cap_n - self.config.approach_thrust_margin_n
+        if top != self.guidance.config.thrust_max_n:
+            self.guidance.config = dataclasses.replace(
+                self.guidance.config, thrust_max_n=max(self.guidance.config.thrust_min_n, top))
 
     def _enter_turn(self, t_ns: int) -> None:
         nav, moon = self.nav, self.moon

@@ -21,6 +21,10 @@ Functions (paper, "GNC Architecture", "Orbital GNC", "Sensor operation plan"):
   cycle) and the tracking law (PID + feed-forward) for the sequencer, all through PWPFM and the
   active outer block; block takeover when a thruster of the active block is declared failed,
   and the matched-thruster rule (a declared inner-ring failure also disables its opposite).
+* Thruster FDIR (:mod:`onboard_sim.fsw.thruster_fdir`): each cycle the previous cycle's
+  commands are checked against the RCT firing confirmations; a thruster commanded without
+  firing (or firing without command) is declared failed autonomously, through the same path
+  as a ground declaration (THRUSTER_DECLARED with ``autonomous`` and ``reason``).
 * Propellant: book-keeping from commanded RCT on-times and main-engine valve time (it does not
   know about failed or stuck thrusters; the truth does). Firings (valve openings) and
   propellant are also counted per orbit (swept true anomaly of the onboard orbit ≥ 360°).
@@ -68,6 +72,7 @@ from .attitude_estimation import AttitudeMekf, MekfConfig
 from .descent import DescentConfig, DescentGnc, DescentOutput, DescentPhase
 from .dv_sequencer import DvCommand, DvSequencer, DvSequencerConfig, DvState, Reference
 from .modes import FDIR_CHECKS, FdirConfig, Mode, ModeManager
+from .thruster_fdir import GROUND, ThrusterFdirConfig, ThrusterMonitor
 
 NOMINAL_INERTIA_B_KGM2: tuple[Vec3, Vec3, Vec3] = (
     (171.2, -2.2, 2.9), (-2.2, 182.9, -1.4), (2.9, -1.4, 205.7))
@@ -225,6 +230,7 @@ class FswConfig:
         sun_check_cone_deg: During a Δv sequence the Sun check runs only while the reference
             attitude puts the Sun within this angle of the panel normal (inside the CASS
             Sun-vector cone), deg.
+        thruster_fdir: Thruster failure detection from the firing confirmations.
     """
 
     fdir: FdirConfig = field(default_factory=FdirConfig)
@@ -245,6 +251,7 @@ class FswConfig:
     target_update_s: float = 10.0
     ssu_rate_limit_dps: float = 1.0
     sun_check_cone_deg: float = 45.0
+    thruster_fdir: ThrusterFdirConfig = field(default_factory=ThrusterFdirConfig)
 
 
 Event = tuple[str, dict]
@@ -300,6 +307,7 @@ class FlightSoftware:
         self._quiet_prev = True
         self.firing_stats = FiringStats()
         self.declared_failed: set[int] = set()
+        self.thruster_monitor = ThrusterMonitor(config.thruster_fdir, n_thr)
         self._pending_events: list[Event] = []
         self._mdot = [s.thrust_n / (s.isp_s * G0_MPS2) for s in self.thrusters]
         self._me_mdot = config.main_engine_thrust_n / (config.main_engine_isp_s * G0_MPS2)
@@ -446,7 +454,8 @@ class FlightSoftware:
         A failed thruster of the active outer block hands attitude control to the other block
         (BLOCK_SWITCH), if that block has no declared failure. A failed inner-ring thruster and
         its matched (opposite) partner are no longer used for Δv (paper, "Actuator failure
-        scenarios"). Clearing a declaration does not switch back.
+        scenarios"). Clearing a declaration does not switch back; it restarts the thruster's
+        FDIR counts.
 
         Raises:
             CommandRejected: 0x0502 for an index outside 0..15 or a non-boolean flag.
@@ -458,11 +467,18 @@ class FlightSoftware:
         if not isinstance(failed, bool):
             raise CommandRejected(EXECUTION_ERROR, f"failed must be true or false, got "
                                   f"{failed!r}")
+        self._declare(index, failed, autonomous=False, reason=GROUND)
+        if not failed:
+            self.thruster_monitor.reset(index)
+
+    def _declare(self, index: int, failed: bool, autonomous: bool, reason: str) -> None:
+        # The one declaration path of the ground and of the thruster FDIR.
         if failed:
             self.declared_failed.add(index)
         else:
             self.declared_failed.discard(index)
-        self._pending_events.append(("THRUSTER_DECLARED", {"index": index, "failed": failed}))
+        self._pending_events.append(("THRUSTER_DECLARED", {
+            "index": index, "failed": failed, "autonomous": autonomous, "reason": reason}))
         block = self.thrusters[index].block
         if failed and block == self.allocator.block:
             other = 3 - block
@@ -736,6 +752,13 @@ class FlightSoftware:
         """
         cfg = self.config
         seq = self.sequencer
+        confirm = getattr(sensors, "rct_confirm_mask", None)
+        if confirm is not None and self.cycles:
+            # The previous cycle's commands against its firing confirmations; a declaration
+            # takes effect in this cycle's control.
+            for j, reason in self.thruster_monitor.update(self.last_command.on_time_ns, confirm,
+                                                          self.declared_failed):
+                self._declare(j, True, autonomous=True, reason=reason)
         events = self._pending_events
         self._pending_events = []
         if seq.events:
@@ -1055,6 +1078,8 @@ class FlightSoftware:
             "att_err_deg": math.degrees(self.att_err_rad),
             "thr_on_mask": self.last_command.on_mask,
             "thr_active_block": self.allocator.block,
+            "thr_failed_mask": sum(1 << j for j in self.declared_failed),
+            "thr_confirm_mask": self.thruster_monitor.confirm_mask,
             "fdir_sun_enabled": fd.sun_safe_enabled,
             "fdir_rate_enabled": fd.rate_safe_enabled,
             "r_BM_I_x_m": r[0], "r_BM_I_y_m": r[1], "r_BM_I_z_m": r[2],

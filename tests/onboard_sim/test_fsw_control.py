@@ -139,7 +139,8 @@ def test_declared_failure_hands_over_to_the_redundant_block() -> None:
     sc = Spacecraft("lunar-orbit", seed=31)
     sc.inject_fault("rate_spike", axis="z", delta_dps=0.2)   # drift to the deadband edge
     sc.declare_thruster_failed(2, True)
-    assert sc.step_fsw() == [("THRUSTER_DECLARED", {"index": 2, "failed": True}),
+    assert sc.step_fsw() == [("THRUSTER_DECLARED", {"index": 2, "failed": True,
+                                                    "autonomous": False, "reason": "GROUND"}),
                              ("BLOCK_SWITCH", {"to_block": 2})]
     mask = 0
     for _ in range(1200):
@@ -152,7 +153,8 @@ def test_declared_failure_hands_over_to_the_redundant_block() -> None:
     assert exc.value.code == 0x0501 and "declared" in exc.value.message
     sc.declare_thruster_failed(2, False)
     sc.select_thruster_block(1)
-    assert sc.step_fsw() == [("THRUSTER_DECLARED", {"index": 2, "failed": False}),
+    assert sc.step_fsw() == [("THRUSTER_DECLARED", {"index": 2, "failed": False,
+                                                    "autonomous": False, "reason": "GROUND"}),
                              ("BLOCK_SWITCH", {"to_block": 1})]
     sc.declare_thruster_failed(6, True)           # standby block
     sc.declare_thruster_failed(0, True)           # active block, but block 2 is not healthy
