@@ -10,6 +10,8 @@ from groundops.api import (
     Predicate,
     VerificationFailed,
     all_of,
+    any_of,
+    bits_set,
     branch,
     equals,
     event,
@@ -109,6 +111,65 @@ def _llrf_contingency(switch: Callable[..., Any]) -> bool:
     return True
 
 
+BLOCK_THRUSTERS = {1: (0, 1, 2, 3), 2: (4, 5, 6, 7)}
+"""Outer RCT blocks (``thr_active_block``) and their thrusters (bits of ``thr_failed_mask``)."""
+RCT_RECOVERY_S = 30.0
+"""The attitude must be back within the phase's bound this long after a declaration, onboard s."""
+
+
+def _rct_declared(known_mask: int) -> Predicate:
+    """THRUSTER_DECLARED arrived, or ``thr_failed_mask`` has a bit not in ``known_mask`` (the
+    persistent trace of a declaration raised while no wait was listening)."""
+    ev = event("THRUSTER_DECLARED", failed=True)
+    new = _new_rct_failure(known_mask)
+    return Predicate(f"{ev} or {new}", lambda view: ev(view) or new(view), new.names)
+
+
+def _new_rct_failure(known_mask: int) -> Predicate:
+    """``thr_failed_mask`` has a bit not in ``known_mask``."""
+    def test(view: Any) -> bool:
+        mask = view.value("thr_failed_mask")
+        return isinstance(mask, int) and bool(mask & ~known_mask)
+
+    return Predicate(f"thr_failed_mask has a bit outside 0x{known_mask:X}", test,
+                     ("thr_failed_mask",))
+
+
+def _rct_contingency(known_mask: int, phase: str) -> int:
+    """Verify the flight software's recovery from an RCT failure declared during the descent.
+
+    The descent is autonomous and the ground does not command in it: the thruster FDIR has
+    declared the thruster, moved attitude control to the healthy block (failure in the active
+    block) and dropped the thruster (and an inner-ring thruster's partner) from the thrust.
+    Verify that the active block carries no declared failure and that the attitude comes back.
+
+    Returns:
+        The declared-failure mask now (the ones handled).
+    """
+    wait_for(_new_rct_failure(known_mask), 3.0)     # the 10 Hz mask follows the event
+    mask = int(tm("thr_failed_mask"))
+    new = [i for i in range(16) if (mask & ~known_mask) >> i & 1]
+    active = int(tm("thr_active_block"))
+    branch("rct_failure")
+    where = {i: ("inner ring" if i >= 8 else f"block {1 if i < 4 else 2}") for i in new}
+    log(f"THRUSTER_DECLARED in {phase}: RCT {', '.join(f'{i} ({where[i]})' for i in new)}; "
+        f"active block {active}")
+    verify(one_of("gnc_mode", ["DESCENT", "LANDED"]))
+    if all(any(mask >> i & 1 for i in ts) for ts in BLOCK_THRUSTERS.values()):
+        branch("rct_no_redundancy")
+        log("both outer blocks have a declared failure: attitude control goes on with a failed "
+            "thruster; the descent bounds decide")
+        return mask
+    verify(not_(any_of(*(bits_set("thr_failed_mask", 1 << i) for i in BLOCK_THRUSTERS[active]))))
+    bound = {"PRE_DESCENT": 5.0, "BRAKING": 5.0, "APPROACH": 5.0}.get(phase)
+    if bound is not None:
+        wait_for(all_of(less_than("att_err_deg", bound),
+                        *(within(f"rate_{a}_dps", -3.0, 3.0) for a in "xyz")), RCT_RECOVERY_S)
+        log(f"attitude recovered on block {int(tm('thr_active_block'))}: error "
+            f"{_fmt(tm('att_err_deg'))} deg")
+    return mask
+
+
 def main(pdi_timeout_s: float = 900.0, touchdown_hold_s: float = 5.0,
          max_v_vertical_mps: float = 1.0, max_v_lateral_mps: float = 0.5,
          max_rate_dps: float = 2.0) -> dict:
@@ -123,7 +184,7 @@ def main(pdi_timeout_s: float = 900.0, touchdown_hold_s: float = 5.0,
             (branch ``touchdown_rate_flag``), deg/s.
 
     Returns:
-        ``{"phases": [...], "touchdown": {...}, "llrf_switches": n}``.
+        ``{"phases": [...], "touchdown": {...}, "llrf_switches": n, "rct_failed_mask": m}``.
     """
     step("Check Descent mode")
     verify(all_of(one_of("gnc_mode", ["DESCENT"]),
@@ -132,6 +193,7 @@ def main(pdi_timeout_s: float = 900.0, touchdown_hold_s: float = 5.0,
     seen = [phase]
     switches = 0
     llrf_left = True                  # a healthy LLRF remains to switch to
+    rct_known = int(tm("thr_failed_mask"))   # declared before the descent: pre_descent's
     touchdown: dict[str, Any] | None = None
     while phase != "LANDED":
         step(f"Monitor {phase.replace('_', ' ').title()}")
@@ -146,6 +208,7 @@ def main(pdi_timeout_s: float = 900.0, touchdown_hold_s: float = 5.0,
                      "left": not_(one_of("gnc_mode", ["DESCENT", "LANDED"]))}
             if llrf_left:
                 conds["llrf"] = _llrf_invalid()
+            conds["rct"] = _rct_declared(rct_known)
             conds.update({k: not_(b) for k, b in bounds.items()})
             w = _Watch(**conds)
             wait_for(w.predicate(), max(1.0, end_s - onboard_time_s()))
@@ -154,6 +217,10 @@ def main(pdi_timeout_s: float = 900.0, touchdown_hold_s: float = 5.0,
                 break
             if "left" in w.fired:
                 verify(one_of("gnc_mode", ["DESCENT", "LANDED"]))
+            if "rct" in w.fired:
+                rct_known = _rct_contingency(rct_known, phase)
+                if "llrf" not in w.fired:
+                    continue
             if "llrf" in w.fired:
                 if _llrf_contingency(lambda **kw: call("llrf_switch", **kw)):
                     switches += 1
@@ -199,7 +266,8 @@ def main(pdi_timeout_s: float = 900.0, touchdown_hold_s: float = 5.0,
                 "the vehicle is at rest (rates held below 1 deg/s): flag for the GNC team")
     else:
         log("no TOUCHDOWN report received (telemetry persistence confirms the landing)")
-    return {"phases": seen, "touchdown": touchdown, "llrf_switches": switches}
+    return {"phases": seen, "touchdown": touchdown, "llrf_switches": switches,
+            "rct_failed_mask": rct_known}
 
 
 def _llrf_invalid() -> Predicate:

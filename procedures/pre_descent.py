@@ -8,6 +8,7 @@ from typing import Any
 from groundops.api import (
     ProcedureError,
     all_of,
+    any_of,
     bits_set,
     branch,
     equals,
@@ -15,6 +16,7 @@ from groundops.api import (
     greater_than,
     less_than,
     log,
+    not_,
     od_state,
     onboard_time_s,
     prompt,
@@ -26,6 +28,7 @@ from groundops.api import (
     wait_for,
     within,
 )
+from groundops.proc._library import call
 
 HEADER = {
     "title": "Pre-descent sequence",
@@ -52,8 +55,55 @@ R_MOON_M = 1_737_400.0
 """Mean lunar radius (ground ranges are arcs on it, as ``nav_range_to_target_m``), m."""
 
 
+BLOCK_THRUSTERS = {1: (0, 1, 2, 3), 2: (4, 5, 6, 7)}
+"""Outer RCT blocks (``thr_active_block``) and their thrusters (bits of ``thr_failed_mask``)."""
+
+
 def _bit(name: str) -> int:
     return 1 << STEP_BITS[name]
+
+
+def _rct_health(may_switch: bool) -> bool:
+    """The active outer block has no declared RCT failure (``thr_failed_mask``).
+
+    A failure the flight software declared (thruster FDIR) or the ground declared has already
+    moved attitude control to the other block when that block was healthy: verify it. A
+    failure left in the active block (the other block was not healthy when it was declared)
+    is switched by ``rct_block_switch`` if the other block is healthy now and ``may_switch``.
+
+    Returns:
+        False (no-go) when both outer blocks have a declared failure.
+    """
+    mask = int(tm("thr_failed_mask"))
+    if not mask:
+        return True
+    active = int(tm("thr_active_block"))
+    names = ", ".join(str(i) for i in range(16) if mask >> i & 1)
+    log(f"declared RCT failure(s): {names}; active block {active}")
+    bad = {b: [i for i in ts if mask >> i & 1] for b, ts in BLOCK_THRUSTERS.items()}
+    if bad[1] and bad[2]:
+        branch("rct_no_redundancy")
+        log("both outer blocks have a declared failure: no healthy block for attitude control "
+            "and the descent's thrust; no-go")
+        return False
+    if bad[active]:
+        if not may_switch:
+            raise ProcedureError(f"RCT {bad[active][0]} of the active block {active} is declared "
+                                 "failed and the other block is healthy: run rct_block_switch "
+                                 "before the arm")
+        branch("rct_commanded_switch")
+        call("rct_block_switch", index=bad[active][0], declare=False, hold_s=30.0)
+        active = int(tm("thr_active_block"))
+    else:
+        branch("rct_autonomous_switch")
+    verify(not_(any_of(*(bits_set("thr_failed_mask", 1 << i)
+                         for i in BLOCK_THRUSTERS[active]))))
+    inner = [i for i in range(8, 16) if mask >> i & 1]
+    if inner:
+        log(f"inner-ring RCT {', '.join(map(str, inner))} and the opposite partner(s) are out of "
+            "the descent's thrust")
+    log(f"block {active} holds attitude without the failed thruster(s)")
+    return True
 
 
 def pdi_lead_for_range(od: Any, mass_kg: float, range_to_site_m: float) -> float:
@@ -204,6 +254,8 @@ def main(seed: int = 0, od_before_pdi_s: float = 600.0,
     verify(greater_than("fuel_kg", min_propellant_kg))
     verify(equals("dvs_state", "IDLE") | equals("dvs_state", "COMPLETE")
            | equals("dvs_state", "ABORTED"))
+    if not _rct_health(may_switch=True):
+        return {}
     send("PING")                          # the round trip proves the up- and downlink
     log("link verified: PING completed")
 
@@ -286,6 +338,8 @@ def main(seed: int = 0, od_before_pdi_s: float = 600.0,
         f"{pdi_s - onboard_time_s():.0f} s")
 
     step("Go / no-go for descent arm")
+    if not _rct_health(may_switch=False):    # a failure declared during the uplink
+        return {}
     if prompt(f"All pre-descent steps verified, LLRF {llrf} active, PDI in "
               f"{pdi_s - onboard_time_s():.0f} s. Go to arm the descent (star-sensor updates "
               f"off {SSU_OFF_BEFORE_PDI_S:.0f} s before PDI, then the arm)?",

@@ -173,3 +173,11 @@ def test_rotated_about_z_to_the_landing_azimuth(run):
 
     c = sum(p * q for p, q in zip(horiz(x), horiz(sun)))
     assert math.degrees(math.acos(max(-1.0, min(1.0, c)))) < 10.0
+
+
+def test_thruster_fdir_declares_nothing_in_a_nominal_descent(run):
+    """Every RCT fires when commanded: the thruster FDIR declares nothing from the pre-descent
+    sequence to touchdown, and block 1 flies the whole descent."""
+    _, rec, _ = run
+    assert [e for e in rec.events if e[1] in ("THRUSTER_DECLARED", "BLOCK_SWITCH")] == []
+    assert rec.tm_end["thr_failed_mask"] == 0 and rec.tm_end["thr_active_block"] == 1
