@@ -253,3 +253,11 @@ def test_terminal_main_engine_pulsed_then_cut_off_then_free_fall(run):
     assert all(c.inner_on_ns == 0 and not c.me_on for c in ff)
     print(f"\nlast main-engine pulse at {min(on_h):.2f} m clearance, free fall from "
           f"{h_ff:.2f} m clearance ({h_ff + 0.70:.2f} m SLRF height), {len(ff)} cycles")
+
+
+def test_thruster_fdir_declares_nothing_in_a_nominal_descent(run):
+    """Every RCT fires when commanded: the thruster FDIR declares nothing from the pre-descent
+    sequence to touchdown, and block 1 flies the whole descent."""
+    _, rec, _ = run
+    assert [e for e in rec.events if e[1] in ("THRUSTER_DECLARED", "BLOCK_SWITCH")] == []
+    assert rec.tm_end["thr_failed_mask"] == 0 and rec.tm_end["thr_active_block"] == 1
