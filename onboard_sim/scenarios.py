@@ -41,7 +41,12 @@ lunar-orbit 99.4-100.0 km).
   :mod:`onboard_sim.descent_scenarios`.
 
 All start in NORMAL mode, Sun pointing, with dispersions (1σ, per axis) of 2° in attitude about
-the Sun-pointing target and 0.01 deg/s in rate.
+the Sun-pointing target and 0.01 deg/s in rate. The flight software starts knowing its attitude
+(:data:`ATTITUDE_KNOWLEDGE_SIGMA_DEG`, drawn by the spacecraft from its own stream), as a
+vehicle that has flown Sun pointing with star-sensor fixes before the start does: near the S4
+perilune the lunar limb can blind the star sensor at the start (within 5.6° of its margin at the
+``pre-descent`` start, 23.8 km), and without that knowledge the FSW would have no attitude to
+hold. A star-sensor fix in the first cycle replaces it, as at any start.
 
 Mass: 455 kg in S3 (210 kg dry + 245 kg propellant, :class:`VehicleConfig`; the paper-class
 lander of :mod:`onboard_sim.mass_properties`); the other scenarios
@@ -102,6 +107,9 @@ PRE_BURN_LEAD_S = 1800.0
 """capture and parking start this long before their perilune (the POI / CRC point), s."""
 S3_MASS_KG = 455.0
 """Mass in the 100 km orbit: VehicleConfig's 210 kg dry + 245 kg propellant."""
+ATTITUDE_KNOWLEDGE_SIGMA_DEG = 0.05
+"""1σ per axis of the attitude the FSW carries into an orbit scenario's start, deg (the star
+sensor's initialisation σ: the coast before the start was flown with star-sensor fixes)."""
 
 
 @dataclass
@@ -122,6 +130,9 @@ class ScenarioInit:
         extras: Scenario facts, JSON-ready (see the module docstring).
         prepare: Run on the new spacecraft before the scenario starts (checkpoint scenarios
             fly to their start, :mod:`onboard_sim.descent_scenarios`), or None.
+        attitude_knowledge_sigma_deg: The FSW starts knowing its attitude to this 1σ per
+            axis (deg; it has flown with star-sensor fixes before time 0), used until its
+            first star-sensor fix; None: it knows nothing until that fix.
     """
 
     name: str
@@ -138,6 +149,7 @@ class ScenarioInit:
     description: str = ""
     extras: dict = field(default_factory=dict)
     prepare: Callable[[Any], None] | None = None
+    attitude_knowledge_sigma_deg: float | None = None
 
 
 class ScenarioNotAvailable(UnknownScenario):
@@ -398,7 +410,8 @@ def _orbit_scenario(name: str, profile: str, rng: np.random.Generator, epoch_ns:
     return ScenarioInit(
         name=name, epoch_ns=epoch, state=(*r, *v, *q0, *w0), mode=Mode.NORMAL, vehicle=veh,
         fsw=FswConfig(dry_mass_kg=veh.dry_mass_kg), nav_r_I_m=nav_r, nav_v_I_mps=nav_v,
-        fuel_estimate_kg=veh.propellant_kg, description=description, extras=extras)
+        fuel_estimate_kg=veh.propellant_kg, description=description, extras=extras,
+        attitude_knowledge_sigma_deg=ATTITUDE_KNOWLEDGE_SIGMA_DEG)
 
 
 @functools.lru_cache(maxsize=16)
@@ -498,7 +511,8 @@ def lunar_orbit(rng: np.random.Generator, epoch_ns: int | None = None) -> Scenar
         extras={"profile": "S3", "elements": el, "next_perilune_s": None,
                 "nav_error_inertial": {"dr_m": [float(x) for x in dr],
                                        "dv_mps": [float(x) for x in dv]},
-                "next": "DOI (any point: the orbit is circular)"})
+                "next": "DOI (any point: the orbit is circular)"},
+        attitude_knowledge_sigma_deg=ATTITUDE_KNOWLEDGE_SIGMA_DEG)
 
 
 @register_scenario("descent-orbit")

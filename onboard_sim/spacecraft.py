@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigurationError, InvalidFaultParameter, UnknownFault
+from .frames import q_from_rotvec, q_mul
 from .fsw.attitude_control import ThrusterCommand
 from .fsw.gnc import FlightSoftware
 from .fsw.modes import Mode
@@ -102,11 +103,24 @@ class Spacecraft:
             init.fsw, init.vehicle.thrusters, self.vehicle.cass.boresights_B,
             init.vehicle.cass.threshold, self.fsw_period_ns, self.physics_period_ns,
             init.epoch_ns, init.mode, init.nav_r_I_m, init.nav_v_I_mps, init.fuel_estimate_kg)
+        if init.attitude_knowledge_sigma_deg is not None:
+            self._set_attitude_prior(init, seed)
         self._faults: dict[str, Any] = {}
         if init.prepare is not None:
             # A checkpoint scenario flies to its start; the extras it records are this run's.
             self.init = replace(init, extras=dict(init.extras))
             init.prepare(self)
+
+    def _set_attitude_prior(self, init: ScenarioInit, seed: int) -> None:
+        # The attitude the FSW carries into the start: truth ⊗ δq(σ·ξ), ξ from a stream of its
+        # own (child 2 of the seed; 0 and 1 are the scenario's and the vehicle's), so no other
+        # draw moves.
+        sig = math.radians(float(init.attitude_knowledge_sigma_deg))
+        xi = np.random.Generator(np.random.PCG64(
+            np.random.SeedSequence(seed, spawn_key=(2,)))).standard_normal(3)
+        q = q_mul(tuple(init.state[6:10]),
+                  q_from_rotvec((sig * float(xi[0]), sig * float(xi[1]), sig * float(xi[2]))))
+        self.fsw.estimator.set_prior(q, float(init.attitude_knowledge_sigma_deg))
 
     # --- clocks ------------------------------------------------------------------------------
 

@@ -557,6 +557,27 @@ def clamp_norm(e: Sequence[float], limit: float) -> Vec3:
     return (k * e[0], k * e[1], k * e[2])
 
 
+def panel_to_sun_rotvec(n_B: Sequence[float], sun_B: Sequence[float]) -> tuple[Vec3, float]:
+    """Shortest rotation taking the panel normal onto the Sun (two axes; none about the Sun).
+
+    Args:
+        n_B: (3,) unit panel normal, body axes.
+        sun_B: (3,) Sun direction (any length > 0), body axes.
+
+    Returns:
+        (rotation vector body → Sun-pointed, rad, body axes; angle between them, rad). Exactly
+        anti-Sun or on the Sun the axis is +Z (any perpendicular axis works).
+    """
+    tn = norm(sun_B)
+    t = (sun_B[0] / tn, sun_B[1] / tn, sun_B[2] / tn)
+    axis = cross(n_B, t)
+    s_ang = norm(axis)
+    ang = math.atan2(s_ang, sum(a * b for a, b in zip(n_B, t)))
+    if s_ang > 1e-12:
+        return (axis[0] * ang / s_ang, axis[1] * ang / s_ang, axis[2] * ang / s_ang), ang
+    return (0.0, 0.0, ang), ang
+
+
 class NormalPointingLaw:
     """Normal mode: PD on the 3-axis estimated attitude error to the target.
 
@@ -579,6 +600,21 @@ class NormalPointingLaw:
         kr = ka * cfg.tau_d_s
         e = clamp_norm(e_B, math.radians(cfg.slew_clamp_deg))
         return self.ctl.command((ka, ka, ka), e, (kr, kr, kr), w_B)
+
+    def command_sun_hold(self, panel_normal_B: Sequence[float], sun_B: Sequence[float] | None,
+                         w_B: Sequence[float]) -> ThrusterCommand:
+        """Commands while the attitude is unknown (no star-sensor fix yet): the same law on the
+        CASS panel-to-Sun error (two axes, nothing about the Sun line), or on the rates alone
+        when the CASS sees no Sun. The vehicle then stays in the Sun cone instead of slewing
+        towards a target measured from an arbitrary attitude.
+
+        Args:
+            panel_normal_B: (3,) unit panel normal, body axes.
+            sun_B: (3,) CASS Sun direction, body axes, or None.
+            w_B: (3,) estimated body rate, rad/s.
+        """
+        e = (0.0, 0.0, 0.0) if sun_B is None else panel_to_sun_rotvec(panel_normal_B, sun_B)[0]
+        return self.command(e, w_B)
 
 
 class SafeModeLaw:
@@ -653,16 +689,8 @@ class SafeModeLaw:
             w_err = (w_B[0] - wr * a[0], w_B[1] - wr * a[1], w_B[2] - wr * a[2])
             return self.ctl.command((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (kd, kd, kd), w_err)
 
-        tn = norm(target)
-        t = (target[0] / tn, target[1] / tn, target[2] / tn)
-        axis = cross(self.n, t)
-        s_ang = norm(axis)
-        ang = math.atan2(s_ang, sum(a * b for a, b in zip(self.n, t)))
+        e, ang = panel_to_sun_rotvec(self.n, target)
         self.pointing_error_rad = ang if self.phase == "SUN_HOLD" else math.nan
-        if s_ang > 1e-12:
-            e = (axis[0] * ang / s_ang, axis[1] * ang / s_ang, axis[2] * ang / s_ang)
-        else:  # exactly anti-Sun or on target: any perpendicular axis works
-            e = (0.0, 0.0, ang)
         e = clamp_norm(e, math.radians(cfg.slew_clamp_deg))
         db = math.radians(cfg.deadband_deg)
         ka = d / db

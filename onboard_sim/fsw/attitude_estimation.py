@@ -168,6 +168,8 @@ class AttitudeMekf:
         q_BI: Estimated attitude (w-first). Writable (tests corrupt it on purpose).
         bias_B_rps: (3,) estimated gyro bias, rad/s.
         initialised: An SSU attitude has initialised the filter.
+        prior: The attitude came from :meth:`set_prior` (knowledge carried from before the
+            start) and no SSU reading has initialised the filter yet.
         last_star_ns: Time of the last fused SSU attitude, ns, or None.
         consistency_rad: Angle between the IMU-propagated attitude and the latest SSU reading,
             rad (NaN when the SSU gave nothing this cycle).
@@ -179,6 +181,7 @@ class AttitudeMekf:
         self.q_BI: Quat = Q_IDENTITY
         self.bias_B_rps: Vec3 = (0.0, 0.0, 0.0)
         self.initialised = False
+        self.prior = False
         self.last_star_ns: int | None = None
         self.consistency_rad = math.nan
         self.inconsistent = False
@@ -206,6 +209,12 @@ class AttitudeMekf:
             return (0.0, 0.0, 0.0)
         b = self.bias_B_rps
         return (gyro_B_rps[0] - b[0], gyro_B_rps[1] - b[1], gyro_B_rps[2] - b[2])
+
+    @property
+    def knows_attitude(self) -> bool:
+        """True when ``q_BI`` is an attitude (SSU-initialised, or a prior), not the arbitrary
+        initial value."""
+        return self.initialised or self.prior
 
     def valid(self, t_ns: int) -> bool:
         """True when initialised and an SSU update came within the timeout."""
@@ -327,6 +336,23 @@ class AttitudeMekf:
         self.last_star_ns = t_ns
         return "FUSED"
 
+    def set_prior(self, q_BI: Sequence[float], sigma_deg: float) -> None:
+        """Start from attitude knowledge carried from before time 0 (a vehicle that has flown
+        with a star-sensor fix before the scenario starts), not from the identity.
+
+        The filter stays uninitialised: its first SSU reading initialises it as at any start
+        (so a start whose SSU sees stars at once is unchanged), and until then the prior is
+        propagated with the gyros. Call before the first cycle.
+
+        Args:
+            q_BI: Known attitude (w-first).
+            sigma_deg: Its 1σ per axis, deg.
+        """
+        self.q_BI = q_normalize(q_BI)
+        self.P_tt = _diag(math.radians(sigma_deg) ** 2)
+        self.P_tb = _diag(0.0)
+        self.prior = True
+
     def reinitialise(self, q_meas: Sequence[float], t_ns: int) -> None:
         """Set the attitude to an SSU reading; attitude covariance to the init value, the
         attitude-bias correlation cleared, the bias and its covariance kept."""
@@ -334,6 +360,7 @@ class AttitudeMekf:
         self.P_tt = _diag(math.radians(self.config.init_att_sigma_deg) ** 2)
         self.P_tb = _diag(0.0)
         self.initialised = True
+        self.prior = False
         self.inconsistent = False
         self._bad_count = 0
         self.consistency_rad = 0.0

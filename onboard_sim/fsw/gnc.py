@@ -879,9 +879,18 @@ class FlightSoftware:
                 if self._tracking:
                     self._tracking = False
                     self.controller.reset()
-                e = q_to_rotvec(q_mul(q_conj(est.q_BI), q_T))
-                self.att_err_rad = norm(e)
-                cmd = self.normal_law.command(e, w)
+                if est.knows_attitude:
+                    e = q_to_rotvec(q_mul(q_conj(est.q_BI), q_T))
+                    self.att_err_rad = norm(e)
+                    cmd = self.normal_law.command(e, w)
+                else:
+                    # No attitude yet (no prior, and the Moon or Sun in the star sensor's field
+                    # of view since the start): the estimate is its arbitrary initial value,
+                    # and steering it to the target would slew the vehicle out of the Sun
+                    # cone. Hold the panel on the CASS Sun until the first star-sensor fix;
+                    # the error to the target is unknown meanwhile.
+                    self.att_err_rad = math.nan
+                    cmd = self.normal_law.command_sun_hold(cfg.panel_normal_B, cass.sun_B, w)
             else:
                 cmd = self._track(ref, est.q_BI, w)
         elif mode is Mode.DESCENT:
