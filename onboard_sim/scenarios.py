@@ -44,9 +44,10 @@ All start in NORMAL mode, Sun pointing, with dispersions (1σ, per axis) of 2° 
 the Sun-pointing target and 0.01 deg/s in rate. The flight software starts knowing its attitude
 (:data:`ATTITUDE_KNOWLEDGE_SIGMA_DEG`, drawn by the spacecraft from its own stream), as a
 vehicle that has flown Sun pointing with star-sensor fixes before the start does: near the S4
-perilune the lunar limb can blind the star sensor at the start (within 5.6° of its margin at the
-``pre-descent`` start, 23.8 km), and without that knowledge the FSW would have no attitude to
-hold. A star-sensor fix in the first cycle replaces it, as at any start.
+perilune the lunar limb can blind the star sensor at the start (at the ``pre-descent`` start,
+23.8 km, limb 80.6° plus the 5° margin, the boresight may err only 4.4° towards nadir; 4 of 200
+dispersed starts do), and without that knowledge the FSW would have no attitude to hold. A
+star-sensor fix in the first cycle replaces it, as at any start.
 
 Mass: 455 kg in S3 (210 kg dry + 245 kg propellant, :class:`VehicleConfig`; the paper-class
 lander of :mod:`onboard_sim.mass_properties`); the other scenarios
