@@ -201,6 +201,19 @@ def procedures_router(auth: Authenticator, ground_of: Callable[[Request], Any],
             raise HTTPException(409, str(exc)) from exc
         return run.snapshot()
 
+    @r.get("/api/runs/{run_id}/source", tags=["procedures"])
+    def run_source(run_id: str, request: Request, file: str = Query(...),
+                   _u: User = reader) -> dict[str, Any]:
+        """The source of a procedure file the run has loaded: its own, or one it runs through
+        ``call`` (``file`` as in the run's ``file`` and ``files``: the procedure name)."""
+        run = manager_of(request).get(run_id)
+        try:
+            p = run.source_of(file)
+        except ProcedureError as exc:
+            raise HTTPException(404, str(exc)) from exc
+        return {"file": file, "name": p.name, "title": p.title, "kind": p.kind,
+                "source": p.source}
+
     @r.get("/api/runs/{run_id}/asrun", tags=["procedures"], response_model=None)
     def run_asrun(run_id: str, request: Request, format: str = Query("json"),  # noqa: A002
                   _u: User = reader) -> Any:

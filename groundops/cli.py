@@ -544,14 +544,16 @@ def cmd_proc_show(args: argparse.Namespace) -> int:
     return 0
 
 
-def _asrun_line(e) -> str:
-    """One as-run entry as a terminal line (onboard UTC, step, line, kind, result, text)."""
+def _asrun_line(e, top: str = "") -> str:
+    """One as-run entry as a terminal line (onboard UTC, step, line, kind, result, text); a
+    line in another file than ``top`` (a procedure the run calls) shows as ``NAME:LINE``."""
     from datetime import datetime, timezone
 
     t = ("--:--:--.---" if e.obt_ns is None else
          datetime.fromtimestamp(e.obt_ns / 1e9, tz=timezone.utc).strftime("%H:%M:%S.%f")[:-3])
     res = "" if e.ok is None else (" PASS" if e.ok else " FAIL")
-    where = f"[{e.step}" + (f" L{e.line}" if e.line else "") + "]" if e.step else ""
+    at = f" {e.file}:{e.line}" if e.file and e.file != top else f" L{e.line}"
+    where = f"[{e.step}" + (at if e.line else "") + "]" if e.step else ""
     return f"{t} {where} {e.kind}{res}: {e.text}"
 
 
@@ -641,7 +643,7 @@ def _follow(run, user: str) -> None:
             new = run.asrun.since(k)
             k += len(new)
             for e in new:
-                print(_asrun_line(e), flush=True)
+                print(_asrun_line(e, run.procedure.name), flush=True)
                 if e.kind == "end":
                     ended = True
                 elif (e.kind == "wait" and "waiting for a flight director's release" in e.text
@@ -675,6 +677,9 @@ def _follow(run, user: str) -> None:
                 # The as-run failure entry has the line of the failing call itself.
                 fe = [e for e in run.asrun.since(0) if e.kind == "failure"]
                 line = fe[-1].line if fe and fe[-1].line else f.get("line")
+                file = fe[-1].file if fe and fe[-1].line else f.get("file")
+                if file and file != run.procedure.name:
+                    line = f"{line} of {file}"
                 print(f"  failed at step '{f.get('step')}' line {line}: "
                       f"{f.get('error')}", flush=True)
                 while True:
@@ -701,8 +706,13 @@ def _follow(run, user: str) -> None:
 def cmd_proc_validate(args: argparse.Namespace) -> int:
     """A validation campaign (groundops.proc._validate); exit 0 only if every run completed."""
     from .proc._validate import approve, parse_params, validate, verdict
+    from .proc.errors import ProcedureError
 
     proc = _proc_load(args)
+    if args.approve and (args.only or args.runs < args.min_runs):
+        raise ProcedureError(f"--approve needs a full campaign of at least --min-runs "
+                             f"{args.min_runs} runs (got --runs {args.runs}"
+                             + (", --only" if args.only else "") + ")")
     show = not args.quiet and sys.stderr.isatty()
     try:
         res = validate(proc, runs=args.runs, seed=args.seed, faults=args.faults or [],
@@ -720,8 +730,10 @@ def cmd_proc_validate(args: argparse.Namespace) -> int:
           f"({t['failed']} failed, {t['aborted']} aborted, {t['error']} broken); "
           f"{s['timing']['runs_per_min']} runs/min on {s['timing']['workers']} worker(s)")
     for f in s["failures"][:20]:
+        at = (f"{f['line']}" if f.get("file", proc.name) == proc.name
+              else f"{f['line']} of {f['file']}")
         print(f"  run {f['index']} (seed {f['seed']}) {f['state']} at step '{f['step']}' line "
-              f"{f['line']}" + (f" branch '{f['branch']}'" if f["branch"] else "")
+              f"{at}" + (f" branch '{f['branch']}'" if f["branch"] else "")
               + (f" faults {'; '.join(f['faults'])}" if f["faults"] else "")
               + f": {f['error']}  [{res.out / f['mcap'] if f['mcap'] else 'no archive'}]")
     if len(s["failures"]) > 20:
@@ -733,7 +745,7 @@ def cmd_proc_validate(args: argparse.Namespace) -> int:
                   "completed; fix the failures above and run the campaign again",
                   file=sys.stderr)
             return 1
-        dest = approve(res, proc)
+        dest = approve(res, proc, min_runs=args.min_runs)
         print(f"approved: {proc.path} status set to approved; report kept in {dest}")
     return 0 if res.ok else 1
 
@@ -795,6 +807,8 @@ def cmd_proc_export(args: argparse.Namespace) -> int:
 
 def _add_proc_parser(sub) -> None:
     """``groundops proc list|show|run|validate|export`` (procedures, docs/procedures.md)."""
+    from .proc._library import MIN_APPROVAL_RUNS
+
     p = sub.add_parser("proc", help="flight procedures: list, show, run, validate, export")
     ps = p.add_subparsers(dest="proc_cmd", required=True)
 
@@ -816,7 +830,8 @@ def _add_proc_parser(sub) -> None:
         q.add_argument("procedure", help="name in the procedures folder, or a .py path")
         dir_opt(q)
         q.add_argument("--param", action="append", metavar="KEY=VALUE",
-                       help="procedure parameter (value read as YAML: 1.5, true, [0,0,1])")
+                       help="procedure parameter (value read as YAML: 1.5, true, [0,0,1]; "
+                            "in a campaign, @run: each run's own procedure seed)")
         q.add_argument("--scenario", default=None,
                        help="scenario (default: the procedure header's)")
         q.add_argument("--policy", type=Path, default=None, metavar="FILE",
@@ -852,6 +867,8 @@ def _add_proc_parser(sub) -> None:
     q.add_argument("--approve", action="store_true",
                    help="if every run completed: keep the report beside the procedure and set "
                         "its status to approved")
+    q.add_argument("--min-runs", type=int, default=MIN_APPROVAL_RUNS, metavar="N",
+                   help=f"fewest runs that can approve (default {MIN_APPROVAL_RUNS})")
     q.add_argument("--html", action="store_true", help="also write report.html")
     q.add_argument("--only", type=int, nargs="+", metavar="INDEX", default=None,
                    help="run only these run indexes (replay runs of the same campaign)")

@@ -18,7 +18,7 @@ HEADER = {
 }
 
 
-def main(seed: int = 0, pdi_range_to_site_km: float | None = None) -> dict:
+def main(seed: int | None = None, pdi_range_to_site_km: float | None = None) -> dict:
     """Pre-descent, descent, touchdown.
 
     Args:

@@ -25,6 +25,7 @@ HEADER = {
     "preconditions": ["NORMAL (pre-descent) or DESCENT mode", "the LLRFs were checked out",
                       "the other LLRF is healthy"],
     "status": "draft",
+    "kind": "contingency",
     "scenario": "pdi",
 }
 

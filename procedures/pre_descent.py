@@ -151,7 +151,7 @@ class _Uplink:
         return sent
 
 
-def main(seed: int = 0, od_before_pdi_s: float = 600.0,
+def main(seed: int | None = None, od_before_pdi_s: float = 600.0,
          pdi_range_to_site_km: float | None = None,
          min_propellant_kg: float = 225.0) -> dict:
     """Fly the pre-descent sequence up to Descent mode.

@@ -26,6 +26,7 @@ HEADER = {
     "preconditions": ["RATE_SAFE mode", "the cause of the rates is gone (no thruster stuck "
                       "on: declare it failed first)"],
     "status": "draft",
+    "kind": "contingency",
     "scenario": "lunar-orbit",
 }
 

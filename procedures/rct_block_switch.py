@@ -32,6 +32,7 @@ HEADER = {
     "preconditions": ["NORMAL or SAFE mode", "no Delta-V sequence in progress",
                       "the other outer block has no declared failure"],
     "status": "draft",
+    "kind": "contingency",
     "scenario": "lunar-orbit",
 }
 

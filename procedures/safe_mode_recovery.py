@@ -28,6 +28,7 @@ HEADER = {
     "preconditions": ["SAFE mode", "the cause of the Safe entry is gone (a transient, or "
                       "the faulty unit isolated)"],
     "status": "draft",
+    "kind": "contingency",
     "scenario": "lunar-orbit",
 }
 

@@ -5,6 +5,9 @@
  *
  * Run snapshots come from POST replies, GET /api/runs and the stream's `procedure` messages
  * (≤ 10 per second per run); the view follows the newest run unless the user picks another.
+ * A snapshot's `line` counts in the file named by its `file`: while the run is inside a
+ * procedure it runs through call(...), the source shown is that procedure's
+ * (GET /api/runs/{id}/source?file=NAME), and the run state names the file.
  */
 
 import { $, h, api, fmtUtc, fmtValue, frameOnce, model, on, session } from './core.js';
@@ -17,7 +20,8 @@ export const proceduresView = {
   selected: null,     // {name, source, params, …}
   fields: [],
   runId: null,        // the run shown
-  sourceFor: null,    // procedure name whose source is rendered
+  sourceFor: null,    // procedure (file) name whose source is rendered
+  sourceFetch: null,  // "run/file" of a called procedure's source being fetched
   lines: [],
   asrunTimer: null,
   asrunFor: null,
@@ -210,9 +214,11 @@ export const proceduresView = {
   renderSource(name, source) {
     this.sourceFor = name;
     const ol = $('#proc-source');
+    ol.dataset.file = name;
     this.lines = source.split('\n').map((text, i) => h('li', { dataset: { line: i + 1 } }, h('code', { text: text || ' ' })));
     ol.replaceChildren(...this.lines);
     this.curLine = null;
+    this.stepLinesKey = null;
   },
 
   renderRun() {
@@ -230,14 +236,17 @@ export const proceduresView = {
       this.renderControls();
       return;
     }
-    state.textContent = `run ${r.id} · ${r.state}${r.holding ? ' (holding)' : ''} · step ${r.step ?? '—'} · line ${r.line ?? '—'} · ${r.user ?? ''}`;
+    const file = r.file || r.procedure;
+    const inCall = file !== r.procedure;
+    state.textContent = `run ${r.id} · ${r.state}${r.holding ? ' (holding)' : ''} · step ${r.step ?? '—'} · line ${r.line ?? '—'}${inCall ? ` of ${file}` : ''} · ${r.user ?? ''}`;
     state.dataset.state = r.state || '';
     state.dataset.step = r.step ?? '';
     state.dataset.line = r.line ?? '';
-    if (r.procedure === this.sourceFor) this.highlight(r.line, r.steps);
-    // steps
+    state.dataset.file = file ?? '';
     const steps = Array.isArray(r.steps) ? r.steps : [];
-    const idx = steps.findIndex((s) => s.label === r.step);
+    if (this.showSource(r, file)) this.highlight(r.line, steps.filter((s) => (s.file || r.procedure) === file));
+    // steps (a called procedure's steps are listed too; the latest mark of the current label)
+    const idx = steps.map((s) => s.label).lastIndexOf(r.step);
     $('#run-steps').replaceChildren(...steps.map((s, i) => h('li', {
       class: r.state === 'completed' || i < idx ? 'done' : i === idx ? 'current' : '',
       dataset: { step: s.label },
@@ -282,6 +291,21 @@ export const proceduresView = {
     md.href = '#'; ht.href = '#';
     this.renderControls();
     this.scheduleAsrun(r);
+  },
+
+  /** The source of `file` is shown (true), or is being fetched for the run (false). */
+  showSource(r, file) {
+    if (file === this.sourceFor) return true;
+    if (r.procedure !== this.selected?.name) return false;
+    if (file === r.procedure) { this.renderSource(file, this.selected.source || ''); return true; }
+    const key = `${r.id}/${file}`;
+    if (this.sourceFetch === key) return false;
+    this.sourceFetch = key;
+    api('GET', `/api/runs/${encodeURIComponent(r.id)}/source?file=${encodeURIComponent(file)}`)
+      .then((x) => { if (this.sourceFetch === key) { this.renderSource(file, x.source || ''); this.scheduleRender(); } })
+      .catch(() => {})
+      .finally(() => { if (this.sourceFetch === key) this.sourceFetch = null; });
+    return false;
   },
 
   highlight(line, steps = []) {

@@ -34,6 +34,8 @@ class AsRunEntry:
         line: Current line in the procedure source (0 when unknown).
         ok: For verifications, stages, waits and the end: success; None otherwise.
         data: Details (command args and id, values seen, answer...).
+        file: Procedure file ``line`` counts in: the run's procedure, or one it runs through
+            ``call`` (its name; "" in logs written before files were recorded).
     """
 
     seq: int
@@ -46,6 +48,7 @@ class AsRunEntry:
     line: int = 0
     ok: bool | None = None
     data: dict[str, Any] = field(default_factory=dict)
+    file: str = ""
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""
@@ -62,11 +65,12 @@ class AsRunLog:
         self._lock = threading.Lock()
 
     def add(self, kind: str, text: str, *, obt_ns: int | None, ground_ns: int, step: str = "",
-            line: int = 0, ok: bool | None = None, **data: Any) -> AsRunEntry:
+            line: int = 0, file: str = "", ok: bool | None = None,
+            **data: Any) -> AsRunEntry:
         """Append an entry (and hand it to the sink)."""
         with self._lock:
             e = AsRunEntry(len(self.entries), self.run_id, kind, text, obt_ns, ground_ns, step,
-                           line, ok, _jsonable(data))
+                           line, ok, _jsonable(data), file)
             self.entries.append(e)
         if self._sink is not None:
             self._sink(e)
@@ -96,8 +100,16 @@ def _t(ns: int | None) -> str:
     return datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
 
 
+def _where(e: AsRunEntry, top: str) -> str:
+    """The line cell: ``12``, or ``llrf_switch:40`` for a line in a called procedure."""
+    if not e.line:
+        return ""
+    return f"{e.file}:{e.line}" if e.file and e.file != top else str(e.line)
+
+
 def to_markdown(title: str, header: dict[str, Any], entries: list[AsRunEntry]) -> str:
     """The as-run log as a Markdown document (header, then one table row per entry)."""
+    top = entries[0].file if entries else ""
     lines = [f"# As-run: {title}", ""]
     for k, v in header.items():
         lines.append(f"- **{k}**: {v}")
@@ -107,19 +119,21 @@ def to_markdown(title: str, header: dict[str, Any], entries: list[AsRunEntry]) -
         res = "" if e.ok is None else ("PASS" if e.ok else "FAIL")
         what = e.text.replace("|", "\\|").replace("\n", " ")
         lines.append(f"| {e.seq} | {_t(e.obt_ns)} | {_t(e.ground_ns)} | {e.step} | "
-                     f"{e.line or ''} | {e.kind} | {res} | {what} |")
+                     f"{_where(e, top)} | {e.kind} | {res} | {what} |")
     return "\n".join(lines) + "\n"
 
 
 def to_html(title: str, header: dict[str, Any], entries: list[AsRunEntry]) -> str:
     """The as-run log as a standalone HTML page (no external resources)."""
     esc = html.escape
+    top = entries[0].file if entries else ""
     rows = []
     for e in entries:
         res = "" if e.ok is None else ("PASS" if e.ok else "FAIL")
         cls = "" if e.ok is None else ("pass" if e.ok else "fail")
         rows.append(f"<tr class='{cls}'><td>{e.seq}</td><td>{_t(e.obt_ns)}</td>"
-                    f"<td>{_t(e.ground_ns)}</td><td>{esc(e.step)}</td><td>{e.line or ''}</td>"
+                    f"<td>{_t(e.ground_ns)}</td><td>{esc(e.step)}</td>"
+                    f"<td>{esc(_where(e, top))}</td>"
                     f"<td>{e.kind}</td><td>{res}</td><td>{esc(e.text)}</td></tr>")
     meta = "".join(f"<li><b>{esc(str(k))}</b>: {esc(str(v))}</li>" for k, v in header.items())
     return ("<!doctype html><html><head><meta charset='utf-8'>"

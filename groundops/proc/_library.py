@@ -8,6 +8,7 @@ A procedure module looks like this::
         "preconditions": ["NORMAL mode", "sequencer IDLE"],
         "status": "draft",                  # or "approved"
         "scenario": "lunar-orbit",          # where tests and validation campaigns start it
+        "kind": "nominal",                  # optional: or "contingency" (campaign reports)
     }
 
     from groundops.api import send, wait_for, equals, step
@@ -17,15 +18,21 @@ A procedure module looks like this::
         ...
 
 ``main``'s keyword arguments are the procedure's parameters.
+
+A procedure runs another with :func:`call` (``call("llrf_switch", failed_index=1)``): the name
+is looked up in the calling procedure's folder first, then in the repository's
+``procedures/``, so a copied caller beside a copied (or broken) callee uses that copy.
 """
 
 from __future__ import annotations
 
+import ast
+import hashlib
 import importlib.util
 import inspect
 import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +41,11 @@ from .errors import ProcedureLoadError
 
 STATUSES = ("draft", "approved")
 REQUIRED = ("title", "purpose", "preconditions", "status")
+MIN_APPROVAL_RUNS = 20
+"""Fewest validation-campaign runs that can approve a procedure (``--min-runs``)."""
+KINDS = ("nominal", "contingency")
+"""Values of the optional HEADER ``kind`` (default ``nominal``): campaign reports list calls
+of ``contingency`` procedures as contingency paths, the others as procedure calls."""
 
 
 def default_dir() -> Path:
@@ -52,6 +64,7 @@ class Procedure:
         main: The entry point.
         source: The file text.
         params: Parameter name → default (``inspect.Parameter.empty`` when required).
+        sha256: :func:`source_sha256` of the file when it was loaded.
     """
 
     name: str
@@ -60,16 +73,22 @@ class Procedure:
     main: Callable[..., Any]
     source: str
     params: dict[str, Any] = field(default_factory=dict)
+    sha256: str = ""
 
     @property
     def title(self) -> str:
         """Header title."""
         return str(self.header["title"])
 
+    @property
+    def kind(self) -> str:
+        """Header kind: ``nominal`` (the default) or ``contingency``."""
+        return str(self.header.get("kind", "nominal"))
+
     def summary(self) -> dict[str, Any]:
         """JSON-ready listing entry."""
         return {"name": self.name, "path": str(self.path), **{k: self.header.get(k) for k in
-                (*REQUIRED, "scenario")},
+                (*REQUIRED, "scenario")}, "kind": self.kind,
                 "params": {k: (None if v is inspect.Parameter.empty else v)
                            for k, v in self.params.items()}}
 
@@ -100,6 +119,7 @@ def load(name_or_path: str | Path, directory: Path | None = None) -> Procedure:
             ``HEADER``, no ``main``.
     """
     path = resolve(name_or_path, directory)
+    raw = path.read_bytes()
     source = path.read_text()
     mod_name = f"groundops_procedure_{path.stem}_{abs(hash(str(path))) & 0xFFFFFF:x}"
     spec = importlib.util.spec_from_file_location(mod_name, path)
@@ -124,6 +144,9 @@ def load(name_or_path: str | Path, directory: Path | None = None) -> Procedure:
     if header["status"] not in STATUSES:
         raise ProcedureLoadError(f"{path}: HEADER status must be one of {', '.join(STATUSES)}, "
                                  f"got {header['status']!r}")
+    if header.get("kind", "nominal") not in KINDS:
+        raise ProcedureLoadError(f"{path}: HEADER kind must be one of {', '.join(KINDS)}, "
+                                 f"got {header['kind']!r}")
     if not isinstance(header["preconditions"], (list, tuple)):
         raise ProcedureLoadError(f"{path}: HEADER preconditions must be a list of sentences")
     main = getattr(module, "main", None)
@@ -131,7 +154,7 @@ def load(name_or_path: str | Path, directory: Path | None = None) -> Procedure:
         raise ProcedureLoadError(f"{path}: a procedure needs a main(**params) function")
     params = {n: p.default for n, p in inspect.signature(main).parameters.items()
               if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
-    return Procedure(path.stem, path, dict(header), main, source, params)
+    return Procedure(path.stem, path, dict(header), main, source, params, source_sha256(raw))
 
 
 def discover(directory: Path | None = None) -> list[Procedure]:
@@ -145,6 +168,14 @@ def discover(directory: Path | None = None) -> list[Procedure]:
 
 
 _STATUS_RE = re.compile(r"""(["']status["']\s*:\s*)["'](draft|approved)["']""")
+_STATUS_BYTES_RE = re.compile(rb"""(["']status["']\s*:\s*)["'](draft|approved)["']""")
+
+
+def source_sha256(raw: bytes) -> str:
+    """Hex SHA-256 of a procedure file's bytes with its first ``"status": ...`` entry read as
+    ``"draft"``: what a validation campaign vouches for, unchanged when approval rewrites the
+    status (of this procedure or of one it calls)."""
+    return hashlib.sha256(_STATUS_BYTES_RE.sub(rb'\1"draft"', raw, count=1)).hexdigest()
 
 
 def set_status(path: Path, status: str) -> None:
@@ -163,10 +194,71 @@ def set_status(path: Path, status: str) -> None:
     path.write_text(new)
 
 
+def resolve_call(name: str | Path, caller: str | Path | None) -> Path:
+    """The file ``call(name)`` runs when called from the procedure file ``caller``: a path to
+    a ``.py`` file as given, else ``NAME.py`` in the caller's folder, else in
+    :func:`default_dir`.
+
+    Raises:
+        ProcedureLoadError: No such procedure in either folder.
+    """
+    p = Path(name)
+    if p.suffix == ".py" and p.exists():
+        return p.resolve()
+    if caller is not None:
+        cand = Path(caller).parent / f"{name}.py"
+        if cand.is_file():
+            return cand.resolve()
+    return resolve(name)
+
+
+def _literal_calls(source: str) -> Iterator[str]:
+    """First arguments of ``call("...")`` written as string literals in a procedure's source."""
+    try:
+        tree = ast.parse(source)
+    except SyntaxError:
+        return
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and node.args:
+            fn = node.func
+            fname = fn.id if isinstance(fn, ast.Name) else (
+                fn.attr if isinstance(fn, ast.Attribute) else "")
+            a = node.args[0]
+            if fname == "call" and isinstance(a, ast.Constant) and isinstance(a.value, str):
+                yield a.value
+
+
+def called_files(path: Path) -> list[Path]:
+    """The procedure files that ``path`` calls, directly or through the procedures it calls,
+    as far as the source shows (``call`` with a literal name), resolved as :func:`call` would;
+    names that resolve to nothing are left out (running them fails).
+
+    Returns:
+        Resolved paths in the order found, without ``path`` itself.
+    """
+    top = Path(path).resolve()
+    seen: dict[Path, None] = {top: None}
+    todo = [top]
+    while todo:
+        cur = todo.pop(0)
+        for ref in _literal_calls(cur.read_text()):
+            try:
+                f = resolve_call(ref, cur)
+            except ProcedureLoadError:
+                continue
+            if f not in seen:
+                seen[f] = None
+                todo.append(f)
+    return [p for p in seen if p != top]
+
+
 def call(name: str, **params: Any) -> Any:
-    """Run library procedure ``name``'s ``main(**params)`` inside the current run (a procedure
+    """Run procedure ``name``'s ``main(**params)`` inside the current run (a procedure
     calling another: its steps, commands, waits and branches go into the caller's as-run log,
-    under the caller's command authority).
+    under the caller's command authority; its lines are tracked in its own file).
+
+    ``name`` is looked up as :func:`resolve_call` says: the calling procedure's folder first,
+    then the repository's ``procedures/``. When it returns, the caller's step is current again.
 
     Returns:
         What the called ``main`` returns.
@@ -174,14 +266,25 @@ def call(name: str, **params: Any) -> Any:
     Raises:
         ProcedureLoadError: No such procedure, or a parameter it does not take.
     """
-    proc = load(name)
+    from ._runner import _current  # here: _runner imports this module
+
+    run = _current.get()
+    caller = run._caller_path() if run is not None else None
+    if caller is None:
+        f1 = sys._getframe(1).f_code.co_filename
+        caller = f1 if f1.endswith(".py") else None
+    proc = load(resolve_call(name, caller))
     unknown = sorted(set(params) - set(proc.params))
     if unknown:
         raise ProcedureLoadError(f"{proc.name} has no parameter(s) {', '.join(unknown)}; it "
                                  f"takes {', '.join(proc.params) or 'none'}")
-    from ._runner import _current  # here: _runner imports this module
-
-    run = _current.get()
-    if run is not None:
-        run._log("log", f"call {proc.name} ({proc.title}) with {params}")
-    return proc.main(**params)
+    if run is None:
+        return proc.main(**params)
+    key = run._register(proc)
+    run._log("log", f"call {proc.name} ({proc.title}) with {params}", call=key,
+             procedure=proc.name, path=str(proc.path), proc_kind=proc.kind,
+             sha256=proc.sha256)
+    outer_step = run.current_step
+    result = proc.main(**params)
+    run.current_step = outer_step    # back in the caller (a failure inside keeps the inner step)
+    return result

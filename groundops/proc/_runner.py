@@ -19,6 +19,11 @@ to the next ``step()`` marker and pauses there; ``resume`` continues.
 
 Times: waits, timeouts and ``sleep`` are onboard seconds (they work at any sim speed and in
 lockstep runs); prompt timeouts are wall seconds (people answer them).
+
+Lines: the current line (``current_file``, ``current_line``) is in the file of the procedure
+that runs it: a procedure run through ``call(...)`` reports its own file and line, not the
+caller's ``call`` line. ``file`` is the procedure's name (its path when two files of one run
+share a name); ``line`` always counts in the file named by ``file``.
 """
 
 from __future__ import annotations
@@ -227,11 +232,14 @@ class ProcedureRun:
             critical releases wait for people, failures hold for an operator).
         trace_lines: Track the current line with a trace function in the run's thread (live
             runs; unattended runs find the line from the call stack).
+        seed: The run's seed: what ``od_state()`` (and procedures whose ``seed`` parameter is
+            None) draw the OD error from. A validation campaign gives each run its own; 0 else.
     """
 
     def __init__(self, procedure: Procedure | str | Path, backend: Any, *,
                  params: Mapping[str, Any] | None = None, user: str = "procedure",
-                 policy: Policy | None = None, trace_lines: bool = False) -> None:
+                 policy: Policy | None = None, trace_lines: bool = False,
+                 seed: int = 0) -> None:
         self.procedure = procedure if isinstance(procedure, Procedure) else load(procedure)
         unknown = set(params or {}) - set(self.procedure.params)
         if unknown:
@@ -244,9 +252,15 @@ class ProcedureRun:
         self.user = user
         self.policy = policy
         self.trace_lines = trace_lines
+        self.seed = int(seed)
         self.state = "loaded"
         self.current_step = ""
+        self.current_file = self.procedure.name
         self.current_line = 0
+        self.error_where: tuple[str, int] | None = None
+        self.files: dict[str, dict[str, str]] = {}
+        self._file_keys: dict[str, str] = {}
+        self._procs: dict[str, Procedure] = {}
         self.steps: list[dict[str, Any]] = []
         self.branches: list[str] = []
         self.error: str | None = None
@@ -263,7 +277,7 @@ class ProcedureRun:
         self._step_depth = 0
         self._holding = False
         self._listeners: list[Callable[[ProcedureRun], None]] = []
-        self._path = str(self.procedure.path)
+        self._register(self.procedure)
 
     # -- life cycle ----------------------------------------------------------------------------
     def add_listener(self, fn: Callable[[ProcedureRun], None]) -> None:
@@ -332,15 +346,17 @@ class ProcedureRun:
         try:
             self.procedure.main(**self.params)
         except ProcedureAborted as exc:
+            self._locate(exc)
             self.error = str(exc)
             self._end("aborted", f"aborted: {exc}", ok=False)
         except ProcedureError as exc:
+            self._locate(exc)
             self.error = str(exc)
             self._end("failed", f"failed: {exc}", ok=False)
         except Exception as exc:  # noqa: BLE001 - a procedure bug ends the run, with its line
-            tb = traceback.extract_tb(exc.__traceback__)
-            where = next((f"line {f.lineno}" for f in reversed(tb) if f.filename == self._path),
-                         "")
+            hit = self._locate(exc)
+            where = "" if hit is None else (f"line {hit[1]}" if hit[0] == self.procedure.name
+                                            else f"line {hit[1]} of {hit[0]}")
             self.error = f"{type(exc).__name__}: {exc}" + (f" ({where})" if where else "")
             self._end("failed", f"procedure error: {self.error}", ok=False)
         else:
@@ -352,6 +368,17 @@ class ProcedureRun:
             if rel is not None:
                 rel(self.id)
             _current.reset(token)
+
+    def _locate(self, exc: BaseException) -> tuple[str, int] | None:
+        """Where in the run's procedure files ``exc`` was raised (the innermost such frame),
+        also made the current file and line; None when no procedure frame is in it."""
+        tb = traceback.extract_tb(exc.__traceback__)
+        hit = next(((self._file_keys[f.filename], int(f.lineno or 0)) for f in reversed(tb)
+                    if f.filename in self._file_keys), None)
+        if hit is not None:
+            self.error_where = hit
+            self.current_file, self.current_line = hit
+        return hit
 
     def _end(self, state: str, text: str, *, ok: bool) -> None:
         self._log("end", text, ok=ok, state=state, branches=self.branches)
@@ -427,25 +454,70 @@ class ProcedureRun:
 
     def _log(self, kind: str, text: str, *, ok: bool | None = None, **data: Any) -> None:
         obt, gnd = self._now()
+        file, line = self._where()
         self.asrun.add(kind, text, obt_ns=obt, ground_ns=gnd, step=self.current_step,
-                       line=self._line(), ok=ok, **data)
+                       line=line, file=file, ok=ok, **data)
+
+    def _register(self, proc: Procedure) -> str:
+        """Track ``proc``'s file in this run (the top-level procedure, or one ``call`` runs).
+
+        Returns:
+            Its key in :attr:`files`: the procedure name, or its path when another file of
+            this run already has that name.
+        """
+        fn = str(proc.path)
+        key = self._file_keys.get(fn)
+        if key is None:
+            key = proc.name if proc.name not in self.files else fn
+            self._file_keys[fn] = key
+            self.files[key] = {"name": proc.name, "path": fn, "sha256": proc.sha256,
+                               "kind": proc.kind}
+            self._procs[key] = proc
+        return key
+
+    def source_of(self, file: str) -> Procedure:
+        """A procedure file this run has loaded, by its key (``snapshot()["file"]``).
+
+        Raises:
+            ProcedureError: The run has loaded no such file.
+        """
+        p = self._procs.get(file)
+        if p is None:
+            raise ProcedureError(f"run {self.id} has not run {file!r}; it ran "
+                                 f"{', '.join(self._procs)}")
+        return p
+
+    def _where(self) -> tuple[str, int]:
+        """File key and line of the innermost procedure frame of the calling thread (else the
+        last known ones), also made current."""
+        f = sys._getframe(1)
+        keys = self._file_keys
+        while f is not None:
+            key = keys.get(f.f_code.co_filename)
+            if key is not None:
+                self.current_file, self.current_line = key, f.f_lineno
+                return key, f.f_lineno
+            f = f.f_back  # type: ignore[assignment]
+        return self.current_file, self.current_line
 
     def _line(self) -> int:
-        f = sys._getframe(1)
-        while f is not None:
-            if f.f_code.co_filename == self._path:
-                self.current_line = f.f_lineno
-                return f.f_lineno
-            f = f.f_back  # type: ignore[assignment]
-        return self.current_line
+        return self._where()[1]
+
+    def _caller_path(self) -> str | None:
+        """Path of the procedure file whose code is running now (``call`` resolves from its
+        folder), or None outside procedure code."""
+        key = self._where()[0] if self._file_keys else None
+        return self.files[key]["path"] if key in self.files else None
 
     def _trace(self, frame: Any, event: str, arg: Any) -> Any:
-        if frame.f_code.co_filename != self._path:
+        # A procedure's functions, not its module body (run again when call() reloads it).
+        if frame.f_code.co_filename not in self._file_keys or frame.f_code.co_name == "<module>":
             return None
         return self._trace_line
 
     def _trace_line(self, frame: Any, event: str, arg: Any) -> Any:
         if event == "line":
+            self.current_file = self._file_keys[frame.f_code.co_filename]
             self.current_line = frame.f_lineno
             self._changed()
             self._checkpoint()
@@ -468,7 +540,8 @@ class ProcedureRun:
     def snapshot(self) -> dict[str, Any]:
         """JSON-ready state for the API and console."""
         return {"id": self.id, "procedure": self.procedure.name, "title": self.procedure.title,
-                "state": self.state, "step": self.current_step, "line": self.current_line,
+                "state": self.state, "step": self.current_step, "file": self.current_file,
+                "line": self.current_line, "files": list(self.files),
                 "user": self.user, "params": self.params, "steps": list(self.steps),
                 "branches": list(self.branches), "error": self.error, "failure": self.failure,
                 "prompt": self.prompt_pending, "holding": self._holding,
@@ -494,8 +567,9 @@ class ProcedureRun:
             try:
                 return fn()
             except (CommandFailed, VerificationFailed, WaitTimeout, PromptTimeout) as exc:
+                file, line = self._where()
                 self.failure = {"what": what, "error": str(exc), "step": self.current_step,
-                                "line": self._line()}
+                                "file": file, "line": line}
                 self._log("failure", str(exc), ok=False, what=what)
                 hold = (self.policy is None) or self.policy.on_failure == "hold"
                 if not hold:
@@ -556,7 +630,8 @@ class ProcedureRun:
                                + (f" ({s['message']})" if s.get("message") else ""),
                                obt_ns=s.get("obt_ns"), ground_ns=s.get("ground_ns") or 0,
                                step=self.current_step, line=self.current_line,
-                               ok=s["status"] == "ok", command_id=h.id, code=s.get("code"))
+                               file=self.current_file, ok=s["status"] == "ok",
+                               command_id=h.id, code=s.get("code"))
             fail = h.failure()
             if fail is not None:
                 raise fail
@@ -617,7 +692,8 @@ class ProcedureRun:
 
     def step(self, label: str) -> None:
         self.current_step = label
-        self.steps.append({"label": label, "line": self._line()})
+        file, line = self._where()
+        self.steps.append({"label": label, "line": line, "file": file})
         self._log("step", label)
         if self._pause_at_step:
             with self._cv:
@@ -744,11 +820,12 @@ def onboard_time_s() -> float:
     return obt / 1e9
 
 
-def od_state(seed: int = 0) -> Any:
+def od_state(seed: int | None = None) -> Any:
     """The latest orbit-determination state from flight dynamics (``groundops.planner.OdState``).
 
     In a rehearsal the OD is the sim's truth plus one draw of the paper's OD errors from
-    ``seed`` (what a tracking campaign would deliver).
+    ``seed`` (what a tracking campaign would deliver); None: the run's seed
+    (:attr:`ProcedureRun.seed`: each run of a validation campaign has its own, else 0).
 
     Raises:
         ProcedureError: No truth from the sim yet.
@@ -757,10 +834,14 @@ def od_state(seed: int = 0) -> Any:
 
     import numpy as np
 
-    truth = current_run().backend.truth()
+    run = current_run()
+    s = run.seed if seed is None else int(seed)
+    truth = run.backend.truth()
     if truth is None:
         raise ProcedureError("no state from the sim yet to build an OD state")
-    return od_from_truth(truth, np.random.default_rng(seed))
+    run._log("log", f"OD state: the sim's truth plus the OD error draw of seed {s}"
+             + (" (the run's seed)" if seed is None else ""), od_seed=s)
+    return od_from_truth(truth, np.random.default_rng(s))
 
 
 def sleep(seconds: float) -> None:

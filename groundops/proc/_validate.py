@@ -3,11 +3,13 @@ lockstep rehearsals, unattended and in parallel, with evidence (``groundops proc
 
 Run ``i`` of a campaign with seed ``S``:
 
-* gets ``SeedSequence(S, spawn_key=(i,))``, split in two: the first gives the scenario seed
-  (:func:`run_seeds`; the scenario's own seeded dispersions of attitude, rates, orbit and OD
-  error), the second one numpy Generator per fault spec (drawn in the parent, in order). Run
-  ``i`` is therefore the same run whatever ``--runs`` and ``--workers`` are, and
-  ``--only i`` replays it;
+* gets ``SeedSequence(S, spawn_key=(i,))``, split in three: the first gives the scenario seed
+  (:func:`run_seeds`; the scenario's own seeded dispersions of attitude, rates, orbit and
+  navigation error), the second one numpy Generator per fault spec (drawn in the parent, in
+  order), the third the run's procedure seed (:func:`proc_seed`): the seed of the OD error
+  ``od_state()`` uplinks when a procedure leaves its ``seed`` parameter at None, and the value
+  of a ``--param KEY=@run``. Run ``i`` is therefore the same run whatever ``--runs`` and
+  ``--workers`` are, and ``--only i`` replays it;
 * runs the procedure in a fresh :class:`~groundops.lockstep.LockstepRehearsal`, unthrottled,
   answering prompts and releasing critical commands by the policy; a failure ends the run;
 * injects each drawn fault at the first flight-software cycle at or after its onboard time
@@ -34,16 +36,22 @@ Fault spec grammar (one ``--faults`` argument each; faults of several specs comb
 Report (``OUT/``): ``summary.json`` (everything below, machine-readable), ``report.md`` (and
 ``report.html`` with ``html=True``): per step label the runs that reached and passed it; the
 branches (``branch(name)``); the paths (a run's branches and procedure calls in order); the
-contingency paths (procedures run through ``call(name)``, and branches named
-``contingency...``) and how often each ran; the faults drawn and injected;
-every failure with its run index, seed, faults, step, line, branch, error and MCAP file; and one
+contingency paths (calls of procedures whose HEADER says ``"kind": "contingency"``, and
+branches named ``contingency...``) and how often each ran; the other procedure calls; the
+faults drawn and injected; every failure with its run index, seed, faults, step, file and line
+(in the called procedure when the failure is inside one), branch, error and MCAP file; and one
 line per run.
+
+Approval (:func:`approve`) needs a full campaign of at least :data:`MIN_APPROVAL_RUNS` runs that
+all completed, and the procedure file and every procedure file it calls (found in its source,
+and recorded by the runs) unchanged since the campaign; their SHA-256 go into the kept
+``summary.json`` (``procedure.sha256``, ``procedure.called``), which
+:func:`approval_problems` checks later.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import html
 import inspect
 import json
@@ -63,7 +71,15 @@ from typing import Any
 import numpy as np
 
 from ..lockstep import LockstepRehearsal
-from ._library import Procedure, load, set_status
+from ._library import (
+    MIN_APPROVAL_RUNS,
+    Procedure,
+    called_files,
+    load,
+    resolve,
+    set_status,
+    source_sha256,
+)
 from .errors import ProcedureAborted, ProcedureError
 
 CAMPAIGN_TOPIC = "/campaign/run"
@@ -74,6 +90,8 @@ CONTINGENCY_PREFIX = "contingency"
 """Branches whose name starts with this (any case) are listed as contingency paths."""
 NOMINAL_PATH = "(no branch)"
 """Name of the path of a run that recorded no branch."""
+RUN_SEED = "@run"
+"""``--param KEY=@run``: each run gets its own procedure seed (:func:`proc_seed`) as KEY."""
 
 _KEY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _INT_RE = re.compile(r"^[+-]?\d+$")
@@ -256,6 +274,13 @@ def run_seeds(seed: int, index: int, n_specs: int) -> tuple[int, list[np.random.
     return sim_seed, [np.random.Generator(np.random.PCG64(s)) for s in fault_ss.spawn(n_specs)]
 
 
+def proc_seed(seed: int, index: int) -> int:
+    """The procedure seed of run ``index`` of a campaign with ``seed`` (0..2**32-1): the third
+    child of the run's ``SeedSequence`` (the first two give :func:`run_seeds`, unchanged)."""
+    ss = np.random.SeedSequence(int(seed), spawn_key=(int(index), 2))
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
 def _check_faults(draws: Iterable[Mapping[str, Any]], scenario: str) -> None:
     """Inject every distinct drawn fault once into a throwaway spacecraft of the scenario, so
     a bad parameter is reported before the campaign starts."""
@@ -292,6 +317,7 @@ class RunTask:
         faults: Drawn faults (``FaultSpec.draw`` results).
         run_dir: Where the run writes its archive and results.
         max_onboard_s: Abort a run after this many onboard seconds (None: no limit).
+        proc_seed: The run's procedure seed (:func:`proc_seed`; ``ProcedureRun.seed``).
     """
 
     index: int
@@ -303,6 +329,7 @@ class RunTask:
     faults: tuple[dict[str, Any], ...]
     run_dir: str
     max_onboard_s: float | None = None
+    proc_seed: int = 0
 
     def key(self) -> dict[str, Any]:
         """What makes two runs the same run (``--resume`` compares it)."""
@@ -370,37 +397,38 @@ def _failure_of(run: Any) -> dict[str, Any] | None:
     if run.state == "completed":
         return None
     f = dict(run.failure or {})
-    line = f.get("line") or run.current_line
-    m = re.search(r"\(line (\d+)\)\s*$", run.error or "")
-    if not f and m:
-        line = int(m.group(1))
-    # The as-run "failure" entry carries the line of the failing call itself.
     fe = [e for e in run.asrun.entries if e.kind == "failure"]
     if f and fe and fe[-1].line:
-        line = fe[-1].line
-    return {"state": run.state, "step": f.get("step", run.current_step), "line": int(line or 0),
+        # The as-run "failure" entry carries the file and line of the failing call itself.
+        file, line = fe[-1].file or run.procedure.name, fe[-1].line
+    elif f:
+        file, line = f.get("file", run.current_file), f.get("line", run.current_line)
+    elif run.error_where is not None:
+        file, line = run.error_where           # where the exception that ended the run was
+    else:
+        file, line = run.current_file, run.current_line
+    return {"state": run.state, "step": f.get("step", run.current_step), "file": file,
+            "path": run.files.get(file, {}).get("path", ""), "line": int(line or 0),
             "what": f.get("what", "procedure error" if run.state == "failed" else run.state),
             "error": run.error or f.get("error", ""),
             "branch": run.branches[-1] if run.branches else ""}
 
 
-_CALL_RE = re.compile(r"^call ([A-Za-z_][A-Za-z0-9_]*) \(")
-
-
-def _calls_and_path(entries: Iterable[Any]) -> tuple[list[str], list[str]]:
-    """Procedures the run called (``call(name)``: the contingency procedures) and its path:
+def _calls_and_path(entries: Iterable[Any]) -> tuple[list[str], dict[str, str], list[str]]:
+    """Procedures the run called (``call(name)``), their HEADER kinds, and the run's path:
     branches and calls in the order they happened (calls as ``call NAME``)."""
     calls: list[str] = []
+    kinds: dict[str, str] = {}
     path: list[str] = []
     for e in entries:
         if e.kind == "branch":
             path.append(e.text)
-        elif e.kind == "log":
-            m = _CALL_RE.match(e.text)
-            if m:
-                calls.append(m.group(1))
-                path.append(f"call {m.group(1)}")
-    return calls, path
+        elif e.kind == "log" and "call" in e.data:
+            name = str(e.data.get("procedure", e.data["call"]))
+            calls.append(name)
+            kinds[name] = str(e.data.get("proc_kind", "nominal"))
+            path.append(f"call {name}")
+    return calls, kinds, path
 
 
 def execute_run(task: RunTask) -> dict[str, Any]:
@@ -409,10 +437,11 @@ def execute_run(task: RunTask) -> dict[str, Any]:
     Returns:
         The run's result (also written to ``run_dir/result.json``): ``index``, ``seed``,
         ``state``, ``steps`` (labels in order reached), ``branches``, ``calls`` (procedures
-        called), ``path`` (branches and calls in order), ``faults`` (drawn, with
-        ``injected_at_s`` when injected), ``failure`` (None or state, step, line, what, error,
-        branch), ``obt_s`` (onboard s the procedure ran), ``mcap`` (file name in the run dir),
-        ``timing``.
+        called), ``call_kinds`` (their HEADER kinds), ``path`` (branches and calls in order),
+        ``files`` (every procedure file the run loaded: name, path, sha256, kind), ``faults``
+        (drawn, with ``injected_at_s`` when injected), ``failure`` (None or state, step, file,
+        path, line, what, error, branch), ``obt_s`` (onboard s the procedure ran), ``mcap``
+        (file name in the run dir), ``timing``.
     """
     from ._backends import LockstepBackend
     from ._runner import Policy, ProcedureRun
@@ -424,7 +453,7 @@ def execute_run(task: RunTask) -> dict[str, Any]:
         old.unlink(missing_ok=True)   # a rerun into the same folder: only this run's evidence
     res: dict[str, Any] = {"index": task.index, "seed": task.seed, "task": task.key(),
                            "state": "error", "steps": [], "branches": [], "calls": [],
-                           "path": [],
+                           "call_kinds": {}, "path": [], "files": {},
                            "faults": [dict(f) for f in task.faults], "failure": None,
                            "obt_s": 0.0, "mcap": None}
     reh = None
@@ -438,26 +467,30 @@ def execute_run(task: RunTask) -> dict[str, Any]:
             arch.write_json(CAMPAIGN_TOPIC, task.key() | {"index": task.index},
                             reh.sim.obt_ns, schema_name="groundops.CampaignRun")
         run = ProcedureRun(proc, LockstepBackend(reh), params=task.params, user="campaign",
-                           policy=Policy.from_mapping(task.policy))
+                           policy=Policy.from_mapping(task.policy), seed=task.proc_seed)
         # A run id that does not depend on the process (deterministic as-run logs).
         run.id = run.asrun.run_id = f"{proc.name}-{task.index:04d}"
         reh.on_inject = lambda f: run.asrun.add(
             "log", f"campaign fault injected: {fault_text(f)}", obt_ns=reh.sim.obt_ns,
             ground_ns=reh.sim.obt_ns, step=run.current_step, line=run.current_line,
-            fault=f["fault"], params=f["params"])
+            file=run.current_file, fault=f["fault"], params=f["params"])
         t0 = reh.sim.obt_ns
         reh.arm()                   # faults due at t=0 go in before the first line
         run.run()
         res["obt_s"] = (reh.sim.obt_ns - t0) / 1e9
-        calls, path = _calls_and_path(run.asrun.entries)
+        calls, kinds, path = _calls_and_path(run.asrun.entries)
         res.update(state=run.state, steps=[s["label"] for s in run.steps],
-                   branches=list(run.branches), calls=calls, path=path,
+                   branches=list(run.branches), calls=calls, call_kinds=kinds, path=path,
+                   files=dict(run.files),
                    failure=_failure_of(run),
                    faults=sorted([*reh.injected, *reh.pending],
                                  key=lambda f: (f["t_s"], f["spec"])))
     except Exception as exc:  # noqa: BLE001 - a campaign reports a broken run, it does not die
         res["state"] = "error"
         res["failure"] = {"state": "error", "step": run.current_step if run else "",
+                          "file": run.current_file if run else "",
+                          "path": run.files.get(run.current_file, {}).get("path", "")
+                          if run else "",
                           "line": run.current_line if run else 0, "what": "campaign",
                           "error": f"{type(exc).__name__}: {exc}", "branch": ""}
     finally:
@@ -525,21 +558,25 @@ def parse_params(items: Sequence[str]) -> dict[str, Any]:
 
 
 def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    return source_sha256(path.read_bytes())
 
 
 def plan(procedure: Procedure, *, runs: int, seed: int, faults: Sequence[FaultSpec],
          scenario: str, params: Mapping[str, Any], policy: Mapping[str, Any], out: Path,
          only: Sequence[int] | None = None, max_onboard_s: float | None = None
          ) -> list[RunTask]:
-    """The campaign's runs (seeds and faults drawn here, deterministically)."""
+    """The campaign's runs (seeds and faults drawn here, deterministically; a parameter given
+    as :data:`RUN_SEED` becomes the run's procedure seed)."""
     idx = sorted(set(only)) if only else list(range(runs))
     tasks = []
     for i in idx:
         sim_seed, rngs = run_seeds(seed, i, len(faults))
         drawn = tuple(d for d in (s.draw(r) for s, r in zip(faults, rngs)) if d is not None)
-        tasks.append(RunTask(i, sim_seed, str(procedure.path), scenario, dict(params),
-                             dict(policy), drawn, str(out / "runs" / f"{i:04d}"), max_onboard_s))
+        ps = proc_seed(seed, i)
+        run_params = {k: (ps if v == RUN_SEED else v) for k, v in params.items()}
+        tasks.append(RunTask(i, sim_seed, str(procedure.path), scenario, run_params,
+                             dict(policy), drawn, str(out / "runs" / f"{i:04d}"), max_onboard_s,
+                             ps))
     return tasks
 
 
@@ -628,6 +665,7 @@ def validate(procedure: str | Path | Procedure, *, runs: int, seed: int = 0,
     _check_faults((f for t in tasks for f in t.faults), scen)
     out.mkdir(parents=True, exist_ok=True)
     sha = _sha256(proc.path)
+    called = {str(f): _sha256(f) for f in called_files(proc.path)}
     n_workers = max(1, min(workers or _cores(), len(tasks)))
     started = datetime.now(timezone.utc)
     w0 = time.monotonic()
@@ -667,7 +705,7 @@ def validate(procedure: str | Path | Procedure, *, runs: int, seed: int = 0,
               "scenario": scen, "params": params, "faults": [s.text for s in specs],
               "policy": dataclasses.asdict(pol), "max_onboard_s": max_onboard_s}
     summary = summarize(proc, sha, config, [results[k] for k in sorted(results)],
-                        planned=len(tasks), interrupted=interrupted, out=out)
+                        planned=len(tasks), interrupted=interrupted, out=out, called=called)
     summary["timing"] = {"started_utc": started.isoformat(timespec="seconds"),
                          "wall_s": round(wall, 3), "workers": n_workers,
                          "runs_run": n_new,
@@ -718,14 +756,46 @@ class _Progress:
 
 
 # -- the summary and the report -----------------------------------------------------------------
+def _called_files(proc: Procedure, sha256: str, static: Mapping[str, str],
+                  results: Iterable[Mapping[str, Any]]) -> tuple[list[dict[str, str]], list[str]]:
+    """The procedure files the campaign's procedure calls: those its source names
+    (``static``: path → SHA-256 at the start) and those its runs loaded.
+
+    Returns:
+        (``[{"name", "path", "sha256"}]`` sorted by path, paths relative to the procedure's
+        folder when inside it; the files whose SHA-256 differed between the start and a run,
+        the procedure's own file included: they changed during the campaign).
+    """
+    top = str(proc.path)
+    first: dict[str, str] = dict(static)
+    first.setdefault(top, sha256)
+    changed: list[str] = []
+    for r in results:
+        for f in r.get("files", {}).values():
+            old = first.setdefault(f["path"], f["sha256"])
+            if old != f["sha256"] and f["path"] not in changed:
+                changed.append(f["path"])
+    rows = [{"name": Path(pth).stem, "path": _rel_to(pth, proc.path.parent), "sha256": h}
+            for pth, h in sorted(first.items()) if pth != top]
+    return rows, changed
+
+
+def _rel_to(path: str, folder: Path) -> str:
+    try:
+        return str(Path(path).relative_to(folder))
+    except ValueError:
+        return str(path)
+
+
 def summarize(proc: Procedure, sha256: str, config: dict[str, Any],
               results: list[dict[str, Any]], *, planned: int, interrupted: bool,
-              out: Path) -> dict[str, Any]:
+              out: Path, called: Mapping[str, str] | None = None) -> dict[str, Any]:
     """The campaign summary (``summary.json``) from the run results (sorted by index).
 
     A run *reached* a step when it marked it; it *passed* it unless the run ended (failed,
     aborted, error) while that step was current. A step reached several times in a run counts
-    once.
+    once. ``called``: path → SHA-256 of the procedure files the procedure's source calls, at
+    the start of the campaign.
     """
     states = Counter(r["state"] for r in results)
     order: list[str] = []
@@ -764,17 +834,24 @@ def summarize(proc: Procedure, sha256: str, config: dict[str, Any],
     c_runs: Counter[str] = Counter()
     c_times: Counter[str] = Counter()
     c_ok: Counter[str] = Counter()
+    c_kind: dict[str, str] = {}
     for r in results:
+        c_kind.update(r.get("call_kinds", {}))
         for c, n in Counter(r.get("calls", [])).items():
             c_runs[c] += 1
             c_times[c] += n
             c_ok[c] += r["state"] == "completed"
-    contingencies = ([{"name": f"call {c}", "kind": "procedure", "runs": c_runs[c],
-                       "times": c_times[c], "completed": c_ok[c]}
-                      for c in sorted(c_runs, key=lambda c: (-c_runs[c], c))]
+    call_rows = [{"name": f"call {c}", "kind": "procedure", "runs": c_runs[c],
+                  "times": c_times[c], "completed": c_ok[c],
+                  "contingency": c_kind.get(c) == "contingency"}
+                 for c in sorted(c_runs, key=lambda c: (-c_runs[c], c))]
+    contingencies = ([{k: v for k, v in c.items() if k != "contingency"}
+                      for c in call_rows if c["contingency"]]
                      + [{"name": b["name"], "kind": "branch", "runs": b["runs"],
                          "times": b["times"], "completed": b["completed"]}
                         for b in branches if b["contingency"]])
+    procedure_calls = [{k: v for k, v in c.items() if k != "contingency"}
+                       for c in call_rows if not c["contingency"]]
     path_rows = [{"path": list(p) or [NOMINAL_PATH], "runs": n, "completed": paths_ok[p]}
                  for p, n in sorted(paths.items(), key=lambda kv: (-kv[1], kv[0]))]
 
@@ -796,7 +873,8 @@ def summarize(proc: Procedure, sha256: str, config: dict[str, Any],
         failures.append({
             "index": r["index"], "seed": r["seed"], "state": r["state"],
             "faults": [fault_text(x) for x in r["faults"] if "injected_at_s" in x],
-            "step": f.get("step", ""), "line": f.get("line", 0), "what": f.get("what", ""),
+            "step": f.get("step", ""), "file": f.get("file", proc.name),
+            "path": f.get("path", ""), "line": f.get("line", 0), "what": f.get("what", ""),
             "error": f.get("error", ""), "branch": f.get("branch", ""),
             "branches": r["branches"],
             "mcap": _rel(out, r), "asrun": f"runs/{r['index']:04d}/asrun.md"})
@@ -809,9 +887,11 @@ def summarize(proc: Procedure, sha256: str, config: dict[str, Any],
                  "steps": len(r["steps"]),
                  "obt_s": round(r["obt_s"], 3), "mcap": _rel(out, r),
                  "timing": r.get("timing", {})} for r in results]
+    called_rows, changed = _called_files(proc, sha256, called or {}, results)
     return {
         "procedure": {"name": proc.name, "title": proc.title, "path": str(proc.path),
-                      "status": proc.header.get("status"), "sha256": sha256},
+                      "status": proc.header.get("status"), "sha256": sha256,
+                      "called": called_rows, "changed": changed},
         "campaign": config,
         "out_dir": str(out),
         "totals": {"planned": planned, "finished": len(results), "interrupted": interrupted,
@@ -820,6 +900,7 @@ def summarize(proc: Procedure, sha256: str, config: dict[str, Any],
         "steps": steps,
         "branches": branches,
         "contingencies": contingencies,
+        "procedure_calls": procedure_calls,
         "paths": path_rows,
         "faults": [{"spec": s, **v} for s, v in by_spec.items()],
         "failures": failures,
@@ -839,6 +920,14 @@ def verdict(summary: Mapping[str, Any]) -> str:
     return "PASS" if t["completed"] == t["finished"] and t["finished"] > 0 else "FAIL"
 
 
+def _where(f: Mapping[str, Any], top: str) -> str:
+    """A failure's line cell: ``12``, or ``descent_monitoring:109`` in a called procedure."""
+    if not f.get("line"):
+        return ""
+    file = f.get("file") or top
+    return str(f["line"]) if file == top else f"{file}:{f['line']}"
+
+
 def _md_cell(x: Any) -> str:
     return str(x).replace("|", "\\|").replace("\n", " ")
 
@@ -853,6 +942,8 @@ def to_markdown_report(s: Mapping[str, Any]) -> str:
          + (f"; interrupted after {t['finished']} of {t['planned']}" if t["interrupted"] else ""),
          "",
          f"- procedure: `{p['path']}` (status {p['status']}, sha256 `{p['sha256'][:16]}…`)",
+         "- called procedures: " + (", ".join(f"`{x['path']}` (sha256 `{x['sha256'][:16]}…`)"
+                                              for x in p.get("called", [])) or "none"),
          f"- scenario: {c['scenario']}; seed {c['seed']}; runs {c['runs']}"
          + (f" (only {c['only']})" if c.get("only") else ""),
          f"- parameters: {json.dumps(c['params']) if c['params'] else 'defaults'}",
@@ -881,7 +972,12 @@ def to_markdown_report(s: Mapping[str, Any]) -> str:
     L += ["", "## Contingency paths", ""]
     L += ([f"- {_md_cell(b['name'])} ({b['kind']}): {b['runs']} run(s), {b['times']} "
            f"time(s), {b['completed']} run(s) completed" for b in s["contingencies"]]
-          or ["None ran (no procedure was called and no branch is named contingency...)."])
+          or ["None ran (no contingency procedure was called and no branch is named "
+              "contingency...)."])
+    L += ["", "## Procedure calls", ""]
+    L += ([f"- {_md_cell(b['name'])}: {b['runs']} run(s), {b['times']} time(s), "
+           f"{b['completed']} run(s) completed" for b in s.get("procedure_calls", [])]
+          or ["None (no nominal procedure was called)."])
     L += ["", "## Faults", ""]
     if s["faults"]:
         L += ["| spec | runs drawn | injected | completed when injected |", "|---|---|---|---|"]
@@ -891,12 +987,14 @@ def to_markdown_report(s: Mapping[str, Any]) -> str:
         L.append("No faults were injected.")
     L += ["", "## Failures", ""]
     if s["failures"]:
-        L += ["| run | seed | state | faults injected | step | line | branch | error | "
+        L += ["| run | seed | state | faults injected | step | line (file:line in a called "
+              "procedure) | branch | error | "
               "evidence |", "|---|---|---|---|---|---|---|---|---|"]
         for f in s["failures"]:
             L.append(f"| {f['index']} | {f['seed']} | {f['state']} | "
                      f"{_md_cell('; '.join(f['faults']) or 'none')} | {_md_cell(f['step'])} | "
-                     f"{f['line'] or ''} | {_md_cell(f['branch'])} | {_md_cell(f['error'])} | "
+                     f"{_where(f, p['name'])} | {_md_cell(f['branch'])} | "
+                     f"{_md_cell(f['error'])} | "
                      f"`{f['mcap']}`, `{f['asrun']}` |")
         from ._library import default_dir
 
@@ -952,6 +1050,10 @@ def to_html_report(s: Mapping[str, Any]) -> str:
              table(["path", "kind", "runs", "times", "runs completed"],
                    [[b["name"], b["kind"], b["runs"], b["times"], b["completed"]]
                     for b in s["contingencies"]]),
+             "<h2>Procedure calls</h2>",
+             table(["call", "runs", "times", "runs completed"],
+                   [[b["name"], b["runs"], b["times"], b["completed"]]
+                    for b in s.get("procedure_calls", [])]),
              "<h2>Faults</h2>",
              table(["spec", "runs drawn", "injected", "completed when injected"],
                    [[f["spec"], f["drawn"], f["injected"], f["completed"]]
@@ -960,7 +1062,7 @@ def to_html_report(s: Mapping[str, Any]) -> str:
              table(["run", "seed", "state", "faults injected", "step", "line", "branch", "error",
                     "MCAP"],
                    [[f["index"], f["seed"], f["state"], "; ".join(f["faults"]) or "none",
-                     f["step"], f["line"] or "", f["branch"], f["error"], f["mcap"]]
+                     f["step"], _where(f, p["name"]), f["branch"], f["error"], f["mcap"]]
                     for f in s["failures"]], ["fail"] * len(s["failures"])),
              "<h2>Runs</h2>",
              table(["run", "seed", "state", "faults injected", "branches", "steps", "onboard s"],
@@ -992,18 +1094,26 @@ def _atomic_write(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def approve(result: CampaignResult, procedure: str | Path | Procedure | None = None) -> Path:
+def approve(result: CampaignResult, procedure: str | Path | Procedure | None = None, *,
+            min_runs: int = MIN_APPROVAL_RUNS) -> Path:
     """Keep the campaign's report beside the procedure and mark it approved.
 
-    Writes ``<procedures dir>/reports/<name>/report.md`` and ``summary.json`` and rewrites the
-    header status to ``approved``.
+    Writes ``<procedures dir>/reports/<name>/report.md`` and ``summary.json`` (with the SHA-256
+    of the procedure and of every procedure it calls) and rewrites the header status to
+    ``approved``.
+
+    Args:
+        result: The campaign.
+        procedure: The procedure (default the campaign's).
+        min_runs: Fewest runs the campaign must have had.
 
     Returns:
         The report folder beside the procedure.
 
     Raises:
-        ProcedureError: Not every run completed, the campaign was partial (``only``) or
-            interrupted, or the procedure file changed since the campaign started.
+        ProcedureError: Fewer than ``min_runs`` runs, not every run completed, the campaign
+            was partial (``only``) or interrupted, or the procedure file or a file it calls
+            changed since (or during) the campaign.
     """
     s = result.summary
     path = Path(s["procedure"]["path"]) if procedure is None else (
@@ -1012,6 +1122,10 @@ def approve(result: CampaignResult, procedure: str | Path | Procedure | None = N
     if s["campaign"].get("only"):
         raise ProcedureError("not approved: a campaign of selected runs (--only) cannot approve "
                              "a procedure; run the full campaign with --approve")
+    if t["planned"] < min_runs:
+        raise ProcedureError(f"not approved: the campaign had {t['planned']} run(s), approval "
+                             f"needs at least {min_runs}; run it again with --runs {min_runs} "
+                             "or more")
     if not result.ok:
         bad = ", ".join(f"run {f['index']} ({f['state']} at step '{f['step']}')"
                         for f in s["failures"][:5])
@@ -1020,8 +1134,14 @@ def approve(result: CampaignResult, procedure: str | Path | Procedure | None = N
             + (f"; failures: {bad}" if bad else "")
             + (" (campaign interrupted)" if t["interrupted"] else "")
             + f". Fix the procedure, run the campaign again; the report is in {result.out}")
-    if _sha256(path) != s["procedure"]["sha256"]:
-        raise ProcedureError(f"not approved: {path} changed while the campaign ran; run it again")
+    changed = list(s["procedure"].get("changed", []))
+    if changed:
+        raise ProcedureError(f"not approved: {', '.join(changed)} changed while the campaign "
+                             "ran; run it again")
+    problems = _hash_problems(path, s["procedure"])
+    if problems:
+        raise ProcedureError(f"not approved: {'; '.join(problems)} since the campaign; run it "
+                             "again")
     dest = path.parent / "reports" / path.stem
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(result.out / "summary.json", dest / "summary.json")
@@ -1030,7 +1150,53 @@ def approve(result: CampaignResult, procedure: str | Path | Procedure | None = N
     return dest
 
 
-__all__ = ["CAMPAIGN_TOPIC", "FAULT_TOPIC", "CampaignResult", "Draw", "FaultSpec", "RunTask",
-           "approve", "execute_run", "fault_text", "parse_params", "plan", "run_seeds",
-           "summarize", "to_html_report", "to_markdown_report", "validate", "verdict",
-           "write_report"]
+def _hash_problems(path: Path, recorded: Mapping[str, Any]) -> list[str]:
+    """What differs between the procedure files now and a summary's ``procedure`` record
+    (the file's own SHA-256, and each of ``called``: paths relative to the procedure's
+    folder, or absolute)."""
+    out = []
+    if not path.is_file() or _sha256(path) != recorded.get("sha256"):
+        out.append(f"{path} changed")
+    for c in recorded.get("called", []):
+        f = path.parent / c["path"]         # an absolute path stays absolute
+        if not f.is_file():
+            out.append(f"{f} (called) is missing")
+        elif _sha256(f) != c["sha256"]:
+            out.append(f"{f} (called) changed")
+    # A procedure the source calls now but the campaign never ran.
+    known = {(path.parent / c["path"]).resolve() for c in recorded.get("called", [])}
+    out += [f"{f} is called but was not part of the campaign"
+            for f in called_files(path) if f not in known]
+    return out
+
+
+def approval_problems(procedure: str | Path | Procedure) -> list[str]:
+    """Why an approved procedure's kept report no longer vouches for it (empty: it does).
+
+    Checks that ``reports/<name>/summary.json`` exists beside the procedure, that its campaign
+    completed every run, and that the procedure file and every procedure file it calls have
+    the SHA-256 the report recorded.
+
+    Returns:
+        One sentence per problem.
+    """
+    path = procedure.path if isinstance(procedure, Procedure) else resolve(procedure)
+    kept = path.parent / "reports" / path.stem / "summary.json"
+    if not kept.is_file():
+        return [f"no kept report {kept}: run groundops proc validate {path.stem} --approve"]
+    try:
+        s = json.loads(kept.read_text())
+        t = s["totals"]
+        rec = s["procedure"]
+    except (OSError, ValueError, KeyError) as exc:
+        return [f"{kept} is not a campaign summary ({exc})"]
+    out = []
+    if t.get("completed") != t.get("planned") or not t.get("planned"):
+        out.append(f"{kept}: {t.get('completed')} of {t.get('planned')} runs completed")
+    return out + _hash_problems(path, rec)
+
+
+__all__ = ["CAMPAIGN_TOPIC", "FAULT_TOPIC", "MIN_APPROVAL_RUNS", "RUN_SEED", "CampaignResult",
+           "Draw", "FaultSpec", "RunTask", "approval_problems", "approve", "execute_run",
+           "fault_text", "parse_params", "plan", "proc_seed", "run_seeds", "summarize",
+           "to_html_report", "to_markdown_report", "validate", "verdict", "write_report"]

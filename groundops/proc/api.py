@@ -51,6 +51,7 @@ from ._runner import tm as tm
 from ._runner import verify as verify
 from ._runner import wait_for as wait_for
 from ._validate import FaultSpec as FaultSpec
+from ._validate import approval_problems as approval_problems
 from ._validate import approve as approve_procedure
 from ._validate import validate as validate_procedure
 from .errors import AuthorityError as AuthorityError
@@ -70,5 +71,5 @@ __all__ = [
     "bits_set", "branch", "current_run", "discover_procedures", "equals", "event",
     "greater_than", "less_than", "load_procedure", "log", "near", "od_state", "onboard_time_s", "not_", "not_equals", "one_of",
     "procedures_dir", "prompt", "send", "sleep", "step", "tm", "verify", "wait_for", "within",
-    "FaultSpec", "approve_procedure", "validate_procedure",
+    "FaultSpec", "approval_problems", "approve_procedure", "validate_procedure",
 ]

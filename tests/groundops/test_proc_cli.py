@@ -131,9 +131,14 @@ def test_validate_cli_refuses_to_approve_a_failing_procedure_and_approves_a_good
         procs: Path, tmp_path: Path, capsys):
     (procs / "broken.py").unlink()
     out = tmp_path / "camp"
+    # Approval needs --min-runs runs (default 20): refused before any run is flown.
+    assert main(["proc", "validate", "ask", "--dir", str(procs), "--runs", "2", "--out",
+                 str(out), "--approve", "--quiet"]) == 2
+    assert "at least --min-runs 20 runs (got --runs 2)" in capsys.readouterr().err
+    assert not out.exists()
     rc = main(["proc", "validate", "ask", "--dir", str(procs), "--runs", "2", "--seed", "1",
                "--workers", "1", "--param", "wait_s=1", "--param", "expect=SAFE", "--out",
-               str(out), "--approve", "--quiet"])
+               str(out), "--approve", "--min-runs", "2", "--quiet"])
     cap = capsys.readouterr()
     assert rc == 1
     assert "not approved: 0 of 2 runs completed" in cap.err
@@ -148,7 +153,7 @@ def test_validate_cli_refuses_to_approve_a_failing_procedure_and_approves_a_good
     rc = main(["proc", "validate", "ask", "--dir", str(procs), "--runs", "2", "--seed", "1",
                "--workers", "1", "--param", "wait_s=1", "--policy", str(pol),
                "--faults", "sun_sensors_blind@t=0.5,p=0.5", "--out", str(tmp_path / "ok"),
-               "--approve", "--html", "--quiet"])
+               "--approve", "--min-runs", "2", "--html", "--quiet"])
     cap = capsys.readouterr()
     assert rc == 0, cap.out + cap.err
     assert "PASS: 2 of 2 runs of ask completed" in cap.out and "approved:" in cap.out

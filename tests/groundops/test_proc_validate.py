@@ -21,7 +21,9 @@ from groundops.proc._validate import (
     FAULT_TOPIC,
     NOMINAL_PATH,
     FaultSpec,
+    approval_problems,
     approve,
+    proc_seed,
     run_seeds,
     validate,
 )
@@ -272,7 +274,7 @@ def test_approve_refuses_failures_and_approves_a_passing_copy(tmp_path: Path):
     assert {f["state"] for f in aborting.failures} == {"aborted"}
     assert {f["step"] for f in aborting.failures} == {"Go"}
     with pytest.raises(ProcedureError, match="not approved: 0 of 2 runs completed"):
-        approve(aborting)
+        approve(aborting, min_runs=2)
     assert load(p).header["status"] == "draft"
     assert not (tmp_path / "reports").exists()
 
@@ -282,11 +284,15 @@ def test_approve_refuses_failures_and_approves_a_passing_copy(tmp_path: Path):
                     faults=["star_sensor_blind@t=1"], params={"wait_s": 3.0},
                     policy={"answers": {"continue": "no-go"}})
     assert good.ok
-    dest = approve(good)
+    with pytest.raises(ProcedureError, match="had 2 run.*needs at least 20"):
+        approve(good)                   # the default minimum
+    dest = approve(good, min_runs=2)
     assert dest == tmp_path / "reports" / "star_check"
     assert load(p).header["status"] == "approved"
     kept = json.loads((dest / "summary.json").read_text())
     assert kept["totals"]["completed"] == 2 and (dest / "report.md").is_file()
+    assert kept["procedure"]["called"] == []
+    assert approval_problems(p) == []       # the status rewrite does not count as a change
     assert kept["paths"] == [{"path": ["contingency: ssu_lost"], "runs": 2, "completed": 2}]
     assert kept["faults"] == [{"spec": "star_sensor_blind@t=1", "drawn": 2, "injected": 2,
                                "completed": 2}]
@@ -308,31 +314,156 @@ def test_nominal_path_name(tmp_path: Path):
     assert res.summary["paths"] == [{"path": [NOMINAL_PATH], "runs": 1, "completed": 1}]
 
 
-def test_called_procedures_are_counted_as_contingency_paths(tmp_path: Path):
-    sub = _write(tmp_path, "recover_ssu", '''
-HEADER = {"title": "Recover SSU", "purpose": "test", "preconditions": [], "status": "draft"}
+RECOVER_SSU = '''
+HEADER = {"title": "Recover SSU", "purpose": "test", "preconditions": [], "status": "draft",
+          "kind": "contingency"}
 from groundops.api import log, step
 
 def main() -> None:
     step("Recover")
     log("recovering")
-''')
-    caller = STAR_CHECK.replace(
-        'verify(equals("ssu_valid", False))',
-        f'verify(equals("ssu_valid", False))\n        call({str(sub)!r})').replace(
-        "from groundops.api import", "from groundops.proc._library import call\n"
-        "from groundops.api import")
-    p = _write(tmp_path, "star_check_call", caller)
+'''
+ANNOUNCE = '''
+HEADER = {"title": "Announce", "purpose": "test", "preconditions": [], "status": "draft"}
+from groundops.api import equals, log, verify
+
+def main() -> None:
+    log("announcing")
+    verify(equals("gnc_mode", "NORMAL"))
+'''
+# STAR_CHECK calling the contingency recover_ssu in its contingency branch and the nominal
+# announce before its prompt, both by name (found beside it).
+CALLER = STAR_CHECK.replace(
+    'verify(equals("ssu_valid", False))',
+    'verify(equals("ssu_valid", False))\n        call("recover_ssu")').replace(
+    'step("Go")', 'step("Go")\n    call("announce")').replace(
+    "from groundops.api import", "from groundops.proc._library import call\n"
+    "from groundops.api import")
+
+
+def test_calls_of_contingency_procedures_are_contingency_paths_and_approval_hashes_them(
+        tmp_path: Path):
+    sub = _write(tmp_path, "recover_ssu", RECOVER_SSU)
+    ann = _write(tmp_path, "announce", ANNOUNCE)
+    p = _write(tmp_path, "star_check_call", CALLER)
     res = validate(p, runs=3, seed=6, faults=["star_sensor_blind@t=1,p=0.5"],
                    params={"wait_s": 3.0}, workers=1, out=tmp_path / "o")
     s = res.summary
     assert res.ok, s["failures"]
     n_fault = sum(1 for r in s["runs"] if r["faults"])
     assert n_fault == 2                 # seed 6 draws the fault for runs 0 and 1
-    assert s["contingencies"][0] == {"name": "call recover_ssu", "kind": "procedure",
-                                     "runs": n_fault, "times": n_fault, "completed": n_fault}
+    assert s["contingencies"] == [
+        {"name": "call recover_ssu", "kind": "procedure", "runs": n_fault, "times": n_fault,
+         "completed": n_fault},
+        {"name": "contingency: ssu_lost", "kind": "branch", "runs": n_fault, "times": n_fault,
+         "completed": n_fault}]
+    # A nominal procedure's call is a procedure call, not a contingency path.
+    assert s["procedure_calls"] == [{"name": "call announce", "kind": "procedure", "runs": 3,
+                                     "times": 3, "completed": 3}]
+    md = (res.out / "report.md").read_text()
+    contingency_md = md.split("## Contingency paths")[1].split("## Procedure calls")[0]
+    assert "call recover_ssu" in contingency_md and "announce" not in contingency_md
+    assert "- call announce: 3 run(s)" in md.split("## Procedure calls")[1]
     paths = {tuple(x["path"]): x["runs"] for x in s["paths"]}
-    assert paths == {("contingency: ssu_lost", "call recover_ssu"): n_fault,
-                     ("ssu_ok",): 3 - n_fault}
+    assert paths == {("contingency: ssu_lost", "call recover_ssu", "call announce"): n_fault,
+                     ("ssu_ok", "call announce"): 3 - n_fault}
     # The called procedure's step shows among the caller's steps.
     assert {x["label"]: x["reached"] for x in s["steps"]}["Recover"] == n_fault
+
+    # Approval: the called files' SHA-256 are kept; a change to one refuses or revokes it.
+    called = {c["name"]: c for c in s["procedure"]["called"]}
+    assert set(called) == {"recover_ssu", "announce"}
+    assert called["announce"]["path"] == "announce.py"          # beside the procedure
+    with pytest.raises(ProcedureError, match="needs at least 4"):
+        approve(res, min_runs=4)
+    ann.write_text(ANNOUNCE + "# edited\n")
+    with pytest.raises(ProcedureError, match=r"announce\.py \(called\) changed"):
+        approve(res, min_runs=3)
+    ann.write_text(ANNOUNCE)
+    dest = approve(res, min_runs=3)
+    kept = json.loads((dest / "summary.json").read_text())
+    assert kept["procedure"]["called"] == s["procedure"]["called"]
+    assert approval_problems(p) == []
+    sub.write_text(RECOVER_SSU.replace("recovering", "recovering again"))
+    assert approval_problems(p) == [f"{sub} (called) changed"]
+    # A copy of a called procedure in another folder is not what was validated either.
+    assert approval_problems(tmp_path / "announce.py") == [
+        f"no kept report {tmp_path / 'reports' / 'announce' / 'summary.json'}: run groundops "
+        "proc validate announce --approve"]
+
+
+def test_a_failure_inside_a_called_procedure_names_its_file_and_line(tmp_path: Path):
+    broken = ANNOUNCE.replace('equals("gnc_mode", "NORMAL")', 'equals("gnc_mode", "SAFE")')
+    bad = _write(tmp_path, "announce", broken)
+    p = _write(tmp_path, "star_check_call", CALLER)
+    res = validate(p, runs=1, seed=6, params={"wait_s": 1.0}, workers=1, out=tmp_path / "o")
+    (f,) = res.summary["failures"]
+    assert (f["file"], f["path"], f["step"]) == ("announce", str(bad), "Go")
+    assert f["line"] == next(i for i, ln in enumerate(broken.splitlines(), 1) if "SAFE" in ln)
+    row = next(ln for ln in (res.out / "report.md").read_text().splitlines()
+               if ln.startswith("| 0 |") and "Go" in ln)
+    assert f"| announce:{f['line']} |" in row
+
+
+OD_PROBE = '''
+HEADER = {"title": "OD probe", "purpose": "test", "preconditions": [], "status": "draft"}
+from groundops.api import log, od_state
+
+def main(seed: int | None = None, tag: int = 0) -> None:
+    od = od_state(seed)
+    log(f"od x {od.r_I_m[0]:.3f} tag {tag}")
+'''
+
+
+def test_each_campaign_run_draws_its_own_od_error(tmp_path: Path):
+    """``seed=None`` (od_state's default): the run's procedure seed, one per run, independent
+    of the scenario seed; ``@run`` hands the same seed to any parameter."""
+    p = _write(tmp_path, "od_probe", OD_PROBE)
+    res = validate(p, runs=2, seed=5, params={"tag": "@run"}, workers=1, out=tmp_path / "o")
+    assert res.ok, res.summary["failures"]
+    seeds = [proc_seed(5, i) for i in range(2)]
+    assert seeds[0] != seeds[1] and seeds[0] != run_seeds(5, 0, 0)[0]
+    for i, ps in enumerate(seeds):
+        md = (res.out / "runs" / f"{i:04d}" / "asrun.md").read_text()
+        assert f"OD error draw of seed {ps} (the run's seed)" in md
+        assert f"tag {ps} |" in md
+        task = json.loads((res.out / "runs" / f"{i:04d}" / "result.json").read_text())["task"]
+        assert task["params"] == {"tag": ps} and task["proc_seed"] == ps
+    assert res.summary["campaign"]["params"] == {"tag": "@run"}     # as given, for replays
+
+
+def test_broken_copy_of_descent_monitoring_beside_a_landing_copy_is_named(tmp_path: Path):
+    """The must-show case, shortened to one run: copies of landing and of a deliberately broken
+    descent_monitoring side by side in a folder (landing calls the copy beside it, by name); an
+    LLRF 1 failure drawn in Braking sends the descent into its llrf_switch contingency, after
+    which the broken line fails. The report names the branch, the step and the broken line of
+    the broken file. About 20-30 s of CPU (the run ends in Braking)."""
+    lib = default_dir()
+    src = (lib / "descent_monitoring.py").read_text()
+    good = "    switch(failed_index=failed)\n"
+    assert src.count(good) == 1
+    bug = '    verify(equals("llrf_active", failed))   # DELIBERATE BUG: expects the failed unit\n'
+    broken = src.replace(good, good + bug)
+    bad = _write(tmp_path, "descent_monitoring", broken)
+    landing = _write(tmp_path, "landing", (lib / "landing.py").read_text())
+    res = validate(landing, runs=1, seed=1, workers=1, out=tmp_path / "o",
+                   faults=["llrf_failed:index=1@t=800..1000"])
+    assert not res.ok
+    (f,) = res.summary["failures"]
+    assert f["state"] == "failed" and f["branch"] == "llrf_switch"
+    assert (f["file"], f["path"]) == ("descent_monitoring", str(bad))
+    assert f["line"] == broken.splitlines().index(bug.rstrip("\n")) + 1
+    assert f["step"] == "Monitor Braking"       # the monitoring's step, llrf_switch returned
+    assert "expected llrf_active equals 1" in f["error"] and "llrf_active = 2" in f["error"]
+    assert f["faults"] and f["faults"][0].startswith("llrf_failed(index=1)")
+    s = res.summary
+    # llrf_switch (the library's: not beside the copies) ran as a contingency path.
+    assert [c["name"] for c in s["contingencies"]] == ["call llrf_switch"]
+    assert {c["name"] for c in s["procedure_calls"]} == {"call pre_descent",
+                                                         "call descent_monitoring"}
+    files = {c["name"]: c["path"] for c in s["procedure"]["called"]}
+    assert files["descent_monitoring"] == "descent_monitoring.py"
+    assert files["llrf_switch"] == str(lib / "llrf_switch.py")
+    row = next(ln for ln in (res.out / "report.md").read_text().splitlines()
+               if ln.startswith("| 0 |") and "llrf_switch" in ln)
+    assert f"| descent_monitoring:{f['line']} | llrf_switch |" in row
