@@ -218,3 +218,46 @@ def test_run_on_server_from_the_terminal_client(rehearsal, procs):
         run_on_server(rehearsal.base_url, "op", PASSWORD, "nope", {}, out=out, ask=ask)
     with pytest.raises(ProcedureError, match="login as op refused"):
         run_on_server(rehearsal.base_url, "op", "wrong", "tp_prompt", {}, out=out, ask=ask)
+
+
+CALLED_PROC = '''
+HEADER = {"title": "Test: called", "purpose": "server test", "preconditions": [],
+          "status": "draft", "kind": "contingency"}
+
+from groundops.api import prompt, step
+
+
+def main() -> str:
+    step("Inside")
+    return prompt("Inside the called procedure?", ["yes"])
+'''
+
+
+def test_a_run_inside_a_called_procedure_shows_its_file_line_and_source(rehearsal, procs):
+    """The caller finds tp_called in the server's procedures folder (beside it); while the
+    called procedure waits, the run's file and line are the called procedure's, and its
+    source is served for the console."""
+    (procs / "tp_called.py").write_text(CALLED_PROC)
+    (procs / "tp_caller.py").write_text(
+        'HEADER = {"title": "Test: caller", "purpose": "server test", "preconditions": [], '
+        '"status": "draft"}\nfrom groundops.api import log, step\n'
+        'from groundops.proc._library import call\n\n'
+        'def main() -> None:\n    step("Outer")\n    log(call("tp_called"))\n')
+    prompt_line = CALLED_PROC.splitlines().index(
+        '    return prompt("Inside the called procedure?", ["yes"])') + 1
+    with rehearsal.client("op") as op:
+        rid = op.post("/api/procedures/tp_caller/run", json={}).json()["id"]
+        run = _wait_run(op, rid, lambda x: x["prompt"] is not None, "the called prompt")
+        assert (run["procedure"], run["file"], run["line"]) == ("tp_caller", "tp_called",
+                                                                prompt_line)
+        assert run["files"] == ["tp_caller", "tp_called"]
+        assert run["steps"][-1] == {"label": "Inside", "file": "tp_called",
+                                    "line": prompt_line - 1}
+        src = op.get(f"/api/runs/{rid}/source", params={"file": "tp_called"}).json()
+        assert src["source"] == CALLED_PROC and src["kind"] == "contingency"
+        assert op.get(f"/api/runs/{rid}/source", params={"file": "tp_prompt"}).status_code \
+            == 404                      # only files this run loaded
+        assert op.post(f"/api/runs/{rid}/answer", json={"answer": "yes"}).status_code == 200
+        run = _wait_run(op, rid, lambda x: x["done"], "the run to end")
+        assert run["state"] == "completed", run
+        assert (run["file"], run["step"]) == ("tp_caller", "Outer")

@@ -385,6 +385,49 @@ def test_procedure_run_with_its_prompt_answered_in_the_page(page, rehearsal):
     expect(page.locator('#run-steps li[data-step="Note"]')).to_have_class(re.compile(r"\bdone\b"))
 
 
+CALLED_PROC = '''
+HEADER = {"title": "Console test: called", "purpose": "browser test", "preconditions": [],
+          "status": "draft"}
+from groundops.api import prompt, step
+
+
+def main() -> str:
+    step("Inside")
+    return prompt("Inside the called one?", ["yes"])
+'''
+
+
+def test_a_called_procedure_shows_its_own_source_and_line(page, rehearsal):
+    """While a run is inside a procedure it call()s, the page shows that procedure's source
+    with its current line, and says so in the run state; at the end, the caller's again."""
+    d = rehearsal.procedures_dir
+    (d / "tw_called.py").write_text(CALLED_PROC)
+    (d / "tw_caller.py").write_text(
+        'HEADER = {"title": "Console test: caller", "purpose": "browser test", '
+        '"preconditions": [], "status": "draft"}\nfrom groundops.api import log, step\n'
+        'from groundops.proc._library import call\n\n'
+        'def main() -> None:\n    step("Outer")\n    log(call("tw_called"))\n')
+    line = CALLED_PROC.splitlines().index('    return prompt("Inside the called one?", '
+                                          '["yes"])') + 1
+    tab(page, "procedures")
+    page.click("#proc-reload")
+    page.click('#proc-list li[data-proc="tw_caller"]')
+    expect(page.locator("#proc-title")).to_have_text("Console test: caller", timeout=LONG)
+    page.click("#proc-run")
+    expect(page.locator("#run-prompt")).to_be_visible(timeout=LONG)
+    state = page.locator("#run-state")
+    expect(state).to_have_attribute("data-file", "tw_called")
+    expect(state).to_contain_text(f"line {line} of tw_called")
+    src = page.locator("#proc-source")
+    expect(src).to_have_attribute("data-file", "tw_called", timeout=LONG)
+    expect(src.locator("li.current")).to_have_attribute("data-line", str(line))
+    expect(src.locator("li.current")).to_contain_text('prompt("Inside the called one?"')
+    page.click('#run-prompt-choices button[data-choice="yes"]')
+    expect(state).to_have_attribute("data-state", "completed", timeout=LONG)
+    expect(src).to_have_attribute("data-file", "tw_caller", timeout=LONG)
+    expect(src).to_contain_text('log(call("tw_called"))')
+
+
 # -- replay -------------------------------------------------------------------------------------
 def _archived(rehearsal, packet: str, name: str, t_ns: int):
     """The value of a parameter in the newest archived packet at or before t_ns."""

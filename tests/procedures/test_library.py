@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 
-from groundops.api import LockstepRehearsal, ProcedureRun
+from groundops.api import LockstepRehearsal, ProcedureRun, approval_problems
 from groundops.orbits import elements_from_state
 from groundops.proc._library import discover
 
@@ -74,12 +74,19 @@ def _dark_llrf1(reh: LockstepRehearsal) -> None:
 
 # -- the library --------------------------------------------------------------------------------
 def test_every_library_procedure_loads_with_a_header() -> None:
+    """Headers are complete; an approved procedure still has the campaign report that approved
+    it (procedures/reports/<name>/summary.json), and neither it nor any procedure it calls
+    changed since (SHA-256 recorded in that summary)."""
     procs = {p.name: p for p in discover()}
     assert LIBRARY <= set(procs)
     for name in LIBRARY:
         h = procs[name].header
-        assert h["status"] == "draft" and h["scenario"], name
+        assert h["status"] in ("draft", "approved") and h["scenario"], name
         assert h["title"] and h["purpose"] and h["preconditions"], name
+        if h["status"] == "approved":
+            assert approval_problems(procs[name]) == [], name
+    assert {n for n in LIBRARY if procs[n].kind == "contingency"} == {
+        "llrf_switch", "safe_mode_recovery", "rate_safe_recovery", "rct_block_switch"}
 
 
 def test_delta_v_burn_delivers_the_commanded_delta_v(procedure) -> None:
