@@ -19,8 +19,9 @@ def test_packaged_dictionary_loads():
     assert not d.transition_allowed("SAFE", "RATE_SAFE")       # only autonomous
     assert d.commands["SET_FDIR"].is_critical and d.commands["SET_FDIR"].criticality_reason
     assert d.packets["GNC"].interval_ms == 100 and d.packets["SYSTEM"].interval_ms == 1000
-    # 10 Hz GNC packet: mode + 4 f32 + 3 i16 + f32 + bool + f32 + u16 + u8
-    assert d.packets["GNC"].layout.size == 1 + 16 + 6 + 4 + 1 + 4 + 2 + 1
+    # 10 Hz GNC packet: mode + 4 f32 + 3 i16 + f32 + bool + f32 + u16 + u8, then the thruster
+    # FDIR's declared-failed and firing-confirmation masks (2 u16)
+    assert d.packets["GNC"].layout.size == 1 + 16 + 6 + 4 + 1 + 4 + 2 + 1 + 2 + 2
 
 
 def test_descent_packet_carries_the_navigation_state_at_10_hz():
