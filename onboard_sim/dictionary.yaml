@@ -524,6 +524,10 @@ packets:
       - {name: llrf_valid, type: bool, description: Active LLRF range valid.}
       - {name: llrf1_healthy, type: bool, description: LLRF 1 health from checkout and monitoring.}
       - {name: llrf2_healthy, type: bool, description: LLRF 2 health from checkout and monitoring.}
+      - {name: llrf1_bit_ok, type: bool, description: "LLRF 1 status word: built-in test clean in the latest sample."}
+      - {name: llrf2_bit_ok, type: bool, description: "LLRF 2 status word: built-in test clean in the latest sample."}
+      - {name: llrf1_residual_m, type: f32, unit: m, description: "LLRF 1 PSPO residual, measured minus predicted range (latest checkout or in-flight range check that ranged; NaN before one)."}
+      - {name: llrf2_residual_m, type: f32, unit: m, description: "LLRF 2 PSPO residual, measured minus predicted range (latest checkout or in-flight range check that ranged; NaN before one)."}
       - {name: slrf_valid_count, type: u8, description: SLRFs with a valid range (0-4).}
       - {name: tdd_alt_m, type: f32, unit: m, description: Terminal-descent filter altitude.}
       - {name: tdd_vv_mps, type: f32, unit: m/s, description: Terminal-descent filter sink rate (up positive).}
@@ -675,10 +679,12 @@ events:
   - id: 20
     name: LLRF_CHECKOUT
     severity: info
-    description: LLRF checkout result.
+    description: "LLRF checkout result: bit_ok (status words clean), ranged (returns compared with the range predicted from navigation and the terrain model; false out of range, e.g. before PDI), residual_m (median measured minus predicted, NaN when not ranged)."
     args:
       - {name: index, type: u8}
       - {name: healthy, type: bool}
+      - {name: bit_ok, type: bool}
+      - {name: ranged, type: bool}
       - {name: residual_m, type: f32, unit: m}
   - id: 21
     name: LLRF_SELECTED
@@ -689,9 +695,27 @@ events:
   - id: 22
     name: LLRF_INVALID
     severity: high
-    description: The active LLRF gives no valid range.
+    description: "The active LLRF gives no valid range, flags a BIT fault or fails its range check."
     args:
       - {name: index, type: u8}
+  # LLRF events added in session 8 (ids 40+, clear of the ids other entries take in turn)
+  - id: 40
+    name: LLRF_RANGE_CHECK
+    severity: info
+    description: "In-flight PSPO range check of an LLRF (first returns in reach, Braking): median of measured minus predicted range over the first returns; unhealthy beyond the tolerance or when the returns are missing."
+    args:
+      - {name: index, type: u8}
+      - {name: healthy, type: bool}
+      - {name: residual_m, type: f32, unit: m}
+      - {name: returns, type: u8}
+      - {name: missed, type: u8}
+  - id: 41
+    name: LLRF_BIT_FAULT
+    severity: medium
+    description: "An LLRF's status word flags a built-in-test fault (laser or receiver): the unit is marked unhealthy."
+    args:
+      - {name: index, type: u8}
+      - {name: status, type: u8}
   - id: 23
     name: DESCENT_PHASE
     severity: low

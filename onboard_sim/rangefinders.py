@@ -35,8 +35,18 @@ Error and timing model:
   stretch shifts no other sample's noise.
 * Power: LLRFs start unpowered (the pre-descent sequence powers them, ``set_llrf_power``);
   SLRFs start powered. Unpowered: ``RangeReading(None, False, None)`` (no data at all).
-* Failure (sim control ``failed``): every sample is invalid (stamped); it takes effect at once,
-  not at the next sample.
+* Status word (built-in test): every sample carries ``status`` (:data:`STATUS_OK`, or
+  :data:`STATUS_BIT_FAULT`: the unit's own BIT found a laser or receiver fault). The real
+  units report it in each output message; the flight software reads it at checkout and in
+  flight (:class:`onboard_sim.fsw.predescent.LlrfManager`).
+* Three truth faults (sim control), each acting at once, not at the next sample:
+
+  - ``failed`` (``llrf_failed`` / ``slrf_failed``): the unit flags itself: every sample is
+    invalid (stamped) with ``status`` :data:`STATUS_BIT_FAULT`;
+  - ``silent`` (``llrf_silent``): every sample is invalid (stamped) but the BIT sees nothing
+    wrong (``status`` OK): a fault only a range check can find (a dirty window, a
+    misaligned receiver);
+  - ``bias_m`` (``llrf_bias``): valid samples read ``bias_m`` long (BIT OK): wrong ranges.
 
 Noise generators: one ``numpy.random.Generator`` per unit, passed in (:func:`make_llrfs` and
 :func:`make_slrfs` spawn them from a ``SeedSequence``).
@@ -55,6 +65,10 @@ from .terrain import Terrain
 
 LLRF_CANT_DEG = 30.0
 """LLRF boresight cant from −Z_B towards +Y_B, deg."""
+STATUS_OK = 0
+"""Status word: built-in test passed."""
+STATUS_BIT_FAULT = 0x01
+"""Status word bit: the built-in test found a laser or receiver fault (no ranges)."""
 
 
 @dataclass(frozen=True)
@@ -67,15 +81,19 @@ class RangeReading:
         valid: True when ``range_m`` is a measurement.
         t_ns: Simulation time of the sample, ns; repeated unchanged between samples; None when
             the unit is unpowered (no output at all).
+        status: Status word of the sample's built-in test (:data:`STATUS_OK` or a bit mask of
+            :data:`STATUS_BIT_FAULT`); meaningless when ``t_ns`` is None.
     """
 
     range_m: float | None
     valid: bool
     t_ns: int | None
+    status: int = STATUS_OK
 
     def as_dict(self) -> dict:
-        """JSON-ready ``{range_m, valid, t_ns}``."""
-        return {"range_m": self.range_m, "valid": self.valid, "t_ns": self.t_ns}
+        """JSON-ready ``{range_m, valid, t_ns, status}``."""
+        return {"range_m": self.range_m, "valid": self.valid, "t_ns": self.t_ns,
+                "status": self.status}
 
 
 NO_DATA = RangeReading(None, False, None)
@@ -142,7 +160,11 @@ class Rangefinder:
         self.rng = rng
         self.powered = bool(powered)
         self.failed = False
-        """Truth failure flag (sim control); the FSW sees only invalid readings."""
+        """Truth failure flag (sim control): no returns, the BIT flags it in ``status``."""
+        self.silent = False
+        """Truth silent-failure flag (sim control): no returns, BIT status OK."""
+        self.bias_m = 0.0
+        """Truth range bias of valid samples (sim control), m."""
         self._b_B: Vec3 = unit(config.boresight_B)
         self._period_ns = max(1, int(round(1e9 / config.rate_hz)))
         self._last: RangeReading | None = None
@@ -218,17 +240,22 @@ class Rangefinder:
         last = self._last
         if last is None or t_ns >= self._next_ns or t_ns < (last.t_ns or 0):
             noise = float(self.rng.standard_normal())
-            rng = None if self.failed else self.true_range_m(r_BM_I, q_BI, pa_from_i, terrain,
-                                                             cm_B_m)
+            dark = self.failed or self.silent
+            rng = None if dark else self.true_range_m(r_BM_I, q_BI, pa_from_i, terrain, cm_B_m)
+            status = STATUS_BIT_FAULT if self.failed else STATUS_OK
             if rng is None:
-                last = RangeReading(None, False, t_ns)
+                last = RangeReading(None, False, t_ns, status)
             else:
+                if self.bias_m:                 # only when set: the nominal sum is untouched
+                    rng += self.bias_m
                 last = RangeReading(max(0.0, rng + self.config.sigma_m * noise), True, t_ns)
             self._last = last
             p = self._period_ns
             self._next_ns = (t_ns // p + 1) * p
-        elif self.failed and last.valid:
-            last = self._last = RangeReading(None, False, t_ns)  # a failure acts at once
+        elif self.failed and last.status == STATUS_OK or self.silent and last.valid:
+            # a failure acts at once, not at the next sample
+            last = self._last = RangeReading(
+                None, False, t_ns, STATUS_BIT_FAULT if self.failed else STATUS_OK)
         return last
 
 

@@ -50,7 +50,7 @@ class Spacecraft:
     known_faults: tuple[str, ...] = (
         "sun_sensors_blind", "rate_spike", "star_sensor_blind", "thruster_failed_off",
         "thruster_stuck_on", "main_engine_failed_off", "main_engine_stuck_on",
-        "sensor_failed", "llrf_failed", "slrf_failed", "clear")
+        "sensor_failed", "llrf_failed", "llrf_silent", "llrf_bias", "slrf_failed", "clear")
     """Fault names :meth:`inject_fault` accepts."""
 
     def __init__(self, scenario: str = "lunar-orbit", seed: int = 0,
@@ -213,7 +213,9 @@ class Spacecraft:
         up positive), nav_range_to_target_m, nav_r_BM_I_x/y/z_m, nav_v_BM_I_x/y/z_mps (the
         inertial navigation state, frame I; NaN before it starts), nav_mass_est_kg, t_go_s (Braking: to the end of the table;
         Approach: D'Souza t_go), thrust_cmd_n, prop_kg (book-kept propellant), llrf_active,
-        llrf_range_m, llrf_valid, llrf1_healthy, llrf2_healthy, slrf_valid_count, tdd_alt_m
+        llrf_range_m, llrf_valid, llrf1_healthy, llrf2_healthy, llrf1_bit_ok, llrf2_bit_ok
+        (latest status word clean), llrf1_residual_m, llrf2_residual_m (latest measured PSPO
+        residual, NaN before one), slrf_valid_count, tdd_alt_m
         (terminal filter: footpad clearance above the SLRF ground plane), tdd_vv_mps,
         touchdown_detected, predescent_steps (bit i = :class:`PredescentStep` i done). Once
         the OD state is loaded, r_BM_I / v_BM_I / altitude_m are the inertial navigation's.
@@ -503,8 +505,14 @@ class Spacecraft:
             sensor_failed(sensor: "IMU"|"SSU"|"CASS"|"CASS1"|"CASS2"|"CASS3"|"LDS1"|"LDS2",
                 enabled: bool = True): the sensor gives nothing (IMU: no Δθ/Δv; SSU: no
                 solution; CASS heads read zero).
-            llrf_failed(index: 1|2, enabled: bool = True): the LLRF gives no return (its
-                samples stay time-stamped, invalid).
+            llrf_failed(index: 1|2, enabled: bool = True): the LLRF fails and its built-in test
+                flags it: samples stay time-stamped, invalid, with the status word's BIT-fault
+                bit set (the checkout and the in-flight monitoring see it at once).
+            llrf_silent(index: 1|2, enabled: bool = True): the LLRF gives no return but its
+                BIT sees nothing (time-stamped, invalid, status OK): only a range check where
+                the terrain is in reach finds it.
+            llrf_bias(index: 1|2, bias_m: float): the LLRF's valid ranges read ``bias_m``
+                long (BIT OK; 0 removes it).
             slrf_failed(index: 1..4, enabled: bool = True): the SLRF gives no return.
             clear(): remove every persistent fault above.
 
@@ -560,6 +568,8 @@ class Spacecraft:
             failed = sorted(int(nm[4:]) for nm in getattr(veh, "failed_rangefinders", list)()
                             if nm.startswith(kind))
             self._set_active(fault, bool(failed), failed)
+        elif fault in ("llrf_silent", "llrf_bias"):
+            self._inject_llrf_unflagged(fault, params)
         elif fault in ("sun_sensors_blind", "star_sensor_blind"):
             _only(fault, params, {"enabled"})
             on = _bool(fault, params.get("enabled", True))
@@ -595,6 +605,32 @@ class Spacecraft:
             flags[idx] = on
             active = sorted(i for i, f in enumerate(flags) if f)
             self._set_active(fault, bool(active), active)
+
+    def _inject_llrf_unflagged(self, fault: str, params: dict[str, Any]) -> None:
+        """``llrf_silent`` / ``llrf_bias``: LLRF faults the unit's built-in test misses."""
+        veh = self.vehicle
+        value_key = "enabled" if fault == "llrf_silent" else "bias_m"
+        _only(fault, params, {"index", value_key})
+        idx = params.get("index")
+        if not isinstance(idx, int) or isinstance(idx, bool) or not 1 <= idx <= 2:
+            raise InvalidFaultParameter(fault, f"index must be an integer 1..2, got {idx!r}")
+        setf = getattr(veh, "set_llrf_fault", None)
+        if fault == "llrf_silent":
+            on = _bool(fault, params.get("enabled", True))
+            if setf is not None:
+                setf(idx, silent=on)
+            active: Any = getattr(veh, "llrf_faults", dict)().get("silent", [])
+        else:
+            bias = params.get("bias_m")
+            if (not isinstance(bias, (int, float)) or isinstance(bias, bool)
+                    or not math.isfinite(bias)):
+                raise InvalidFaultParameter(
+                    fault, f"bias_m (the range bias, m, a finite number) is required, got {bias!r}")
+            if setf is not None:
+                setf(idx, bias_m=float(bias))
+            biases = getattr(veh, "llrf_faults", dict)().get("bias_m", [])
+            active = [i + 1 for i, b in enumerate(biases) if b]
+        self._set_active(fault, bool(active), active)
 
     def _set_active(self, fault: str, on: bool, value: Any) -> None:
         if on:

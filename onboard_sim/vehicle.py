@@ -718,6 +718,33 @@ class Vehicle:
         if units is not None:
             units[index - 1].failed = bool(failed)
 
+    def set_llrf_fault(self, index: int, *, silent: bool | None = None,
+                       bias_m: float | None = None) -> None:
+        """Set the LLRF faults the unit's built-in test does not see (sim control): ``silent``
+        (no returns, status OK) and ``bias_m`` (valid ranges read this much long, m); None
+        leaves that fault as it is.
+
+        Raises:
+            ValueError: index not 1 or 2, or a bias that is not finite.
+        """
+        if not isinstance(index, int) or index not in (1, 2):
+            raise ValueError(f"LLRF index must be 1 or 2, got {index!r}")
+        if bias_m is not None and not math.isfinite(float(bias_m)):
+            raise ValueError(f"LLRF bias must be a finite number of metres, got {bias_m!r}")
+        if self.llrfs is None:
+            return
+        u = self.llrfs[index - 1]
+        if silent is not None:
+            u.silent = bool(silent)
+        if bias_m is not None:
+            u.bias_m = float(bias_m)
+
+    def llrf_faults(self) -> dict[str, list]:
+        """LLRF truth faults besides ``failed``: ``{"silent": [indices], "bias_m": [b1, b2]}``."""
+        units = self.llrfs or ()
+        return {"silent": [u.index for u in units if u.silent],
+                "bias_m": [u.bias_m for u in units]}
+
     def failed_rangefinders(self) -> list[str]:
         """Names of the failed rangefinders, e.g. ["LLRF1"]."""
         out = []
@@ -749,6 +776,8 @@ class Vehicle:
         for units in (self.llrfs or (), self.slrfs or ()):
             for u in units:
                 u.failed = False
+                u.silent = False
+                u.bias_m = 0.0
         for k in (1, 2):
             self.set_camera_failed(k, False)
 
@@ -1075,7 +1104,7 @@ class Vehicle:
         non-gravitational Δv, frame I, m/s), inertia_B_kgm2 [3][3], tank_kg [n]; issue 4:
         altitude_terrain_m (CoM above the terrain under it, m; NaN without terrain), landed,
         touchdown (the contact model's record as a dict, or None), llrf_powered [2],
-        rangefinders_failed (names).
+        rangefinders_failed (names), llrf_silent (indices), llrf_bias_m [2].
         """
         sun_I = self.sun_I()
         q = self.q_BI
@@ -1109,10 +1138,13 @@ class Vehicle:
         c, mf = self.contact, self.moon_frame
         if c is None or mf is None:
             return {"altitude_terrain_m": math.nan, "landed": False, "touchdown": None,
-                    "llrf_powered": [False, False], "rangefinders_failed": []}
+                    "llrf_powered": [False, False], "rangefinders_failed": [],
+                    "llrf_silent": [], "llrf_bias_m": [0.0, 0.0]}
         td = c.touchdown
+        lf = self.llrf_faults()
         return {"altitude_terrain_m": c.altitude_terrain_m(self.time_ns, self.r_BM_I_m),
                 "landed": bool(c.landed),
                 "touchdown": td.as_dict() if td is not None else None,
                 "llrf_powered": [u.powered for u in self.llrfs or ()],
-                "rangefinders_failed": self.failed_rangefinders()}
+                "rangefinders_failed": self.failed_rangefinders(),
+                "llrf_silent": lf["silent"], "llrf_bias_m": lf["bias_m"]}

@@ -17,6 +17,8 @@ const FAULT_TEMPLATES = {
   main_engine_stuck_on: { enabled: true },
   sensor_failed: { sensor: 'SSU', enabled: true },
   llrf_failed: { index: 1, enabled: true },
+  llrf_silent: { index: 1, enabled: true },
+  llrf_bias: { index: 1, bias_m: 500.0 },
   slrf_failed: { index: 1, enabled: true },
   clear: {},
 };

@@ -17,20 +17,42 @@ a first row not at 0 s, times not increasing, pitch outside ±90°, thrust outsi
 can give, or a CRC mismatch (event ``BRAKING_PROFILE {rows, crc_ok}`` either way). Onboard,
 pitch and thrust are interpolated linearly in time; after the last row Braking is over.
 
-LLRF checkout (PSPO check, :class:`LlrfManager`): over ``checkout_s`` after the command, every
-sample of the unit is compared with the range predicted by ray-casting the onboard terrain model
-from the navigated position along the boresight (attitude estimate). Healthy when the unit is
-alive (its samples are time-stamped: an unpowered unit gives no data) and either (a) its valid
-returns agree with the prediction (median residual within ``checkout_tol_m``) or (b) it gives no
-return where none is predicted (beyond its range). Unhealthy when it is silent, or gives no
-return where one is predicted, or disagrees. Limitation: in case (b) a unit that would fail to
-range cannot be told from one that has nothing in range (the sensor reports only "no return"),
-and before PDI the burn-start attitude puts the boresight about 27° below the horizon from 15 km
-(slant range ≈ 33 km): a checkout before PDI is case (b). Monitoring during the descent then
-decides (:meth:`LlrfManager.process`): the active unit giving no return for ``invalid_persist``
-samples in a row while the predicted range is inside its range raises ``LLRF_INVALID {index}``
-and marks it unhealthy; switching the active index is a telecommand (paper: "the active sensor
-index will be telecommanded"), there is no autonomous switch.
+LLRF checkout and PSPO range check (:class:`LlrfManager`). Every LLRF sample carries the unit's
+status word (built-in test, ``RangeReading.status``); a sample whose status flags a fault makes
+the unit unhealthy at once (event ``LLRF_BIT_FAULT {index, status}``, and ``LLRF_INVALID
+{index}`` when it is the active unit during Braking or Approach).
+
+* Checkout (``LLRF_CHECKOUT`` telecommand): over ``checkout_s`` every sample is compared with the
+  range predicted by ray-casting the onboard terrain model from the navigated position along
+  the boresight (attitude estimate). Event ``LLRF_CHECKOUT {index, healthy, bit_ok, ranged,
+  residual_m}``: ``bit_ok`` when the unit sent status words and none flagged a fault;
+  ``ranged`` when valid returns were compared with the prediction, ``residual_m`` their median
+  (NaN when not ranged). Healthy when the unit is alive (time-stamped samples: an unpowered
+  unit gives no data), its BIT is clean, it misses at most half of the returns predicted, and
+  its median residual is within ``checkout_tol_m``. Before PDI the burn-start attitude puts the
+  boresight about 27° below the horizon from 15 km (slant ≈ 33 km, beyond the 16 km range):
+  that checkout is ``ranged: false``; it says only that the unit is alive and its BIT clean,
+  never that a measured check happened.
+* Range check (the measured part of the PSPO check, done where the terrain first comes in
+  reach): in Braking and Approach, for every powered unit (the standby one too: both are
+  powered, paper "Sensor Operation plan"), the first ``range_check_returns`` samples for which
+  a return is predicted are compared with the prediction. Event ``LLRF_RANGE_CHECK {index,
+  healthy, residual_m, returns, missed}`` when ``range_check_returns`` valid returns (healthy
+  when their median residual is within ``checkout_tol_m``) or as many missed returns have been
+  seen (unhealthy, residual NaN). A unit failing it is marked unhealthy (``llrfN_healthy``
+  false, which the ground's ``llrf_switch`` contingency acts on); the active one also raises
+  ``LLRF_INVALID``. Pure monitoring: navigation uses the active unit's ranges as before.
+  Tolerance: the residual is the sensor error (±1 m) plus the navigated altitude error and the
+  terrain-model error, both divided by the sine of the boresight's depression (≈ 0.8 at the
+  first returns), plus the slant range times the cotangent of the depression times the
+  boresight alignment error (0.3° 3σ: ≈ 65 m at 15 km); ``checkout_tol_m`` = 200 m is that 3σ
+  budget with margin. A single unit cannot tell a sensor bias below it from a navigation
+  error.
+* Monitoring in Braking and Approach (:meth:`LlrfManager.process`): the active unit giving no
+  return for ``invalid_persist`` samples in a row while the predicted range is inside its range
+  raises ``LLRF_INVALID {index}`` and marks it unhealthy. Switching the active index is a
+  telecommand (paper: "the active sensor index will be telecommanded"); there is no autonomous
+  switch.
 """
 
 from __future__ import annotations
@@ -270,6 +292,7 @@ class LlrfConfig:
             fraction of the maximum range.
         invalid_persist: No-return samples in a row (while a return is expected) that raise
             LLRF_INVALID.
+        range_check_returns: Returns (or missed returns) of the in-flight range check.
     """
 
     checkout_s: float = 10.0
@@ -279,6 +302,7 @@ class LlrfConfig:
     min_range_m: float = 20.0
     expect_margin: float = 0.95
     invalid_persist: int = 3
+    range_check_returns: int = 5
 
 
 @dataclass
@@ -287,6 +311,13 @@ class _Checkout:
     end_ns: int
     stamps: int = 0
     expected: int = 0
+    residuals: list[float] = field(default_factory=list)
+    missed: int = 0
+    bit_faults: int = 0
+
+
+@dataclass
+class _RangeCheck:
     residuals: list[float] = field(default_factory=list)
     missed: int = 0
 
@@ -303,6 +334,10 @@ class LlrfState:
         valid: Latest sample valid.
         no_return_run: Samples in a row without a return while one was expected.
         reported_invalid: LLRF_INVALID already raised for the current episode.
+        bit_ok: The latest status word reported no fault.
+        residual_m: Median residual of the latest measured check (checkout or range check),
+            m; NaN before one.
+        range_checked: The in-flight range check is done (since the unit was powered on).
     """
 
     powered: bool = False
@@ -312,6 +347,9 @@ class LlrfState:
     valid: bool = False
     no_return_run: int = 0
     reported_invalid: bool = False
+    bit_ok: bool = True
+    residual_m: float = math.nan
+    range_checked: bool = False
 
 
 class LlrfManager:
@@ -327,6 +365,7 @@ class LlrfManager:
         self.active = 1
         self.selected = False
         self._checkouts: dict[int, _Checkout] = {}
+        self._range_checks: dict[int, _RangeCheck] = {}
         self.events: list[tuple[str, dict]] = []
 
     @staticmethod
@@ -347,6 +386,9 @@ class LlrfManager:
         if not on:
             u.valid, u.range_m, u.last_stamp = False, math.nan, None
             self._checkouts.pop(index, None)
+            # a unit powered on again is range-checked afresh
+            self._range_checks.pop(index, None)
+            u.range_checked = False
 
     def start_checkout(self, index: int, t_ns: int) -> None:
         """Begin the checkout window of a powered unit.
@@ -395,14 +437,10 @@ class LlrfManager:
             u = self.units[index]
             rd = readings[index - 1] if readings is not None else None
             stamp = getattr(rd, "t_ns", None) if rd is not None else None
-            if stamp is None or not u.powered:
-                u.valid = False
-                co = self._checkouts.get(index)
-                if co is not None and t_ns >= co.end_ns:
-                    self._finish(co)
-                continue
-            if stamp == u.last_stamp:
-                co = self._checkouts.get(index)
+            co = self._checkouts.get(index)
+            if stamp is None or not u.powered or stamp == u.last_stamp:
+                if stamp is None or not u.powered:
+                    u.valid = False
                 if co is not None and t_ns >= co.end_ns:
                     self._finish(co)
                 continue
@@ -410,13 +448,16 @@ class LlrfManager:
             valid = bool(getattr(rd, "valid", False)) and getattr(rd, "range_m", None) is not None
             u.valid = valid
             u.range_m = float(rd.range_m) if valid else math.nan  # type: ignore[attr-defined]
-            co = self._checkouts.get(index)
-            need_pred = co is not None or (monitoring and index == self.active)
+            status = int(getattr(rd, "status", 0) or 0)
+            self._bit(index, status, monitoring)
+            rc_open = monitoring and not u.range_checked and u.bit_ok
+            need_pred = co is not None or rc_open or (monitoring and index == self.active)
             pred = predict(index) if need_pred else None
             expected = (pred is not None
                         and cfg.min_range_m * 1.5 < pred < cfg.expect_margin * cfg.max_range_m)
             if co is not None:
                 co.stamps += 1
+                co.bit_faults += status != 0
                 if valid and pred is not None:
                     co.residuals.append(u.range_m - pred)
                 elif expected and not valid:
@@ -425,6 +466,15 @@ class LlrfManager:
                     co.expected += 1
                 if t_ns >= co.end_ns:
                     self._finish(co)
+            if rc_open and expected:
+                rc = self._range_checks.setdefault(index, _RangeCheck())
+                if valid:
+                    rc.residuals.append(u.range_m - pred)  # type: ignore[operator]
+                else:
+                    rc.missed += 1
+                n = cfg.range_check_returns
+                if len(rc.residuals) >= n or rc.missed >= n:
+                    self._finish_range_check(index, rc)
             if index == self.active:
                 if valid:
                     u.no_return_run = 0
@@ -432,25 +482,69 @@ class LlrfManager:
                     out = (index, u.range_m)
                 elif monitoring and expected:
                     u.no_return_run += 1
-                    if u.no_return_run >= cfg.invalid_persist and not u.reported_invalid:
-                        u.reported_invalid = True
-                        u.healthy = False
-                        self.events.append(("LLRF_INVALID", {"index": index}))
+                    if u.no_return_run >= cfg.invalid_persist:
+                        self._invalid(index)
         return out
+
+    def _invalid(self, index: int) -> None:
+        """Mark ``index`` unhealthy; LLRF_INVALID once per episode."""
+        u = self.units[index]
+        u.healthy = False
+        if not u.reported_invalid:
+            u.reported_invalid = True
+            self.events.append(("LLRF_INVALID", {"index": index}))
+
+    def _bit(self, index: int, status: int, monitoring: bool) -> None:
+        """Act on a sample's status word: a fault makes the unit unhealthy at once."""
+        u = self.units[index]
+        ok = status == 0
+        if not ok:
+            if u.bit_ok:
+                self.events.append(("LLRF_BIT_FAULT", {"index": index, "status": status}))
+            u.healthy = False
+            if monitoring and index == self.active:
+                self._invalid(index)
+        u.bit_ok = ok
+
+    def _finish_range_check(self, index: int, rc: _RangeCheck) -> None:
+        cfg = self.config
+        u = self.units[index]
+        self._range_checks.pop(index, None)
+        u.range_checked = True
+        med = _median(rc.residuals)
+        healthy = (len(rc.residuals) >= cfg.range_check_returns
+                   and abs(med) <= cfg.checkout_tol_m)
+        u.residual_m = med
+        self.events.append(("LLRF_RANGE_CHECK", {
+            "index": index, "healthy": healthy, "residual_m": med,
+            "returns": len(rc.residuals), "missed": rc.missed}))
+        if not healthy:
+            if index == self.active:
+                self._invalid(index)
+            else:
+                u.healthy = False
 
     def _finish(self, co: _Checkout) -> None:
         cfg = self.config
         self._checkouts.pop(co.index, None)
         u = self.units[co.index]
-        if co.residuals:
-            res = sorted(co.residuals)
-            med = res[len(res) // 2]
-        else:
-            med = math.nan
-        healthy = (co.stamps >= cfg.checkout_min_samples
+        med = _median(co.residuals)
+        ranged = bool(co.residuals)
+        bit_ok = co.stamps > 0 and co.bit_faults == 0     # no status word is no BIT pass
+        healthy = (co.stamps >= cfg.checkout_min_samples and bit_ok
                    and co.missed * 2 <= co.expected
-                   and (not co.residuals or abs(med) <= cfg.checkout_tol_m))
+                   and (not ranged or abs(med) <= cfg.checkout_tol_m))
         u.healthy = healthy
+        if ranged:
+            u.residual_m = med
         u.no_return_run, u.reported_invalid = 0, False
         self.events.append(("LLRF_CHECKOUT", {"index": co.index, "healthy": healthy,
+                                              "bit_ok": bit_ok, "ranged": ranged,
                                               "residual_m": med}))
+
+
+def _median(values: Sequence[float]) -> float:
+    """Upper median of ``values`` (NaN when empty)."""
+    if not values:
+        return math.nan
+    return sorted(values)[len(values) // 2]

@@ -1,8 +1,9 @@
 """LLRF contingency: the active LLRF fails during Braking (sim control).
 
 Paper ("Risk mitigation studies"): "If one of the redundant LLRFs is identified as failed, the
-active sensor index will be telecommanded". LLRF 1 is failed 300 s after PDI, before its first
-returns (the boresight looks 30° + pitch below the horizon: returns start ≈ 380 s after PDI,
+active sensor index will be telecommanded". LLRF 1 fails silently (sim control ``llrf_silent``:
+no return, its built-in test sees nothing; a self-flagged ``llrf_failed`` would be reported at
+once) 300 s after PDI, before its first returns (the boresight looks 30° + pitch below the horizon: returns start ≈ 380 s after PDI,
 when the slant range comes under 16 km). Onboard monitoring sees no return where the terrain
 model predicts one and reports it (event LLRF_INVALID, ``llrf_valid`` false,
 ``llrf1_healthy`` false). Two runs of the ``pdi`` scenario (module fixtures, ~20 s each) with

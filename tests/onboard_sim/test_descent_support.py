@@ -69,6 +69,9 @@ class FlightRecord:
     samples: list = field(default_factory=list)
     cycles: list = field(default_factory=list)
     """A :class:`CycleSample` per FSW cycle in Descent mode."""
+    range_checks: list = field(default_factory=list)
+    """``(t, LLRF_RANGE_CHECK args, truth)``: :func:`site_frame_truth` and :func:`nav_error`
+    at the event, and the active LLRF's range then (``llrf_range_m``)."""
     wall_s: float = 0.0
     sim_s: float = 0.0
 
@@ -80,6 +83,19 @@ def site_frame_truth(truth: dict, site) -> dict:
     return {"alt_site_m": norm(r) - R_MOON_M - site.elevation_m, "speed_I_mps": norm(v),
             "mass_kg": truth["mass_kg"], "fuel_kg": truth["fuel_kg"], "r": list(r),
             "alt_terrain_m": truth.get("altitude_terrain_m")}
+
+
+def nav_error(sc: Spacecraft, truth: dict) -> dict:
+    """Navigation minus truth: ``nav_err_up_m`` (along the true local vertical), ``nav_err_h_m``
+    (horizontal magnitude), m, and ``nav_err_v_mps`` (velocity magnitude); {} without nav."""
+    nav = sc.fsw.descent.nav
+    if nav is None:
+        return {}
+    dr = [a - b for a, b in zip(nav.r, truth["r_BM_I_m"])]
+    dv = [a - b for a, b in zip(nav.v, truth["v_BM_I_mps"])]
+    up_m = sum(a * b for a, b in zip(dr, unit(truth["r_BM_I_m"])))
+    return {"nav_err_up_m": up_m, "nav_err_h_m": math.sqrt(max(0.0, norm(dr) ** 2 - up_m ** 2)),
+            "nav_err_v_mps": norm(dv)}
 
 
 def fly(sc: Spacecraft, pdi_obt_ns: int, site, *, max_s: float = 1900.0, hooks=None,
@@ -110,6 +126,11 @@ def fly(sc: Spacecraft, pdi_obt_ns: int, site, *, max_s: float = 1900.0, hooks=N
                 hooks.pop(0)[1](sc)
             for name, args in sc.step_fsw():
                 rec.events.append((t, name, args))
+                if name == "LLRF_RANGE_CHECK":
+                    tr = sc.truth()
+                    rec.range_checks.append((t, args, {
+                        **site_frame_truth(tr, site), **nav_error(sc, tr),
+                        "llrf_range_m": sc.telemetry()["llrf_range_m"]}))
                 if name == "DESCENT_PHASE":
                     rec.phase_t_s[args["phase"]] = t
                     rec.phase_truth[args["phase"]] = site_frame_truth(sc.truth(), site)
@@ -127,14 +148,7 @@ def fly(sc: Spacecraft, pdi_obt_ns: int, site, *, max_s: float = 1900.0, hooks=N
                 tr = sc.truth()
                 tm = sc.telemetry()
                 tt = site_frame_truth(tr, site)
-                nav = sc.fsw.descent.nav
-                if nav is not None:
-                    dr = [a - b for a, b in zip(nav.r, tr["r_BM_I_m"])]
-                    dv = [a - b for a, b in zip(nav.v, tr["v_BM_I_mps"])]
-                    up = unit(tr["r_BM_I_m"])
-                    tt["nav_err_up_m"] = sum(a * b for a, b in zip(dr, up))
-                    tt["nav_err_h_m"] = math.sqrt(max(0.0, norm(dr) ** 2 - tt["nav_err_up_m"] ** 2))
-                    tt["nav_err_v_mps"] = norm(dv)
+                tt.update(nav_error(sc, tr))
                 rec.samples.append((t, tt,
                                     {k: tm[k] for k in ("descent_phase", "nav_alt_m",
                                                         "nav_vh_mps", "nav_vv_mps", "t_go_s",
@@ -185,16 +199,20 @@ def summary(rec: FlightRecord) -> dict:
 
 @functools.lru_cache(maxsize=8)
 def flight(od_seed: int | str | None = SCENARIO_OD, llrf_fail_at_s: float | None = None,
-           llrf_switch_at_s: float | None = None, seed: int = 0
+           llrf_switch_at_s: float | None = None, seed: int = 0,
+           llrf_fault: str = "llrf_silent", llrf2_bias_m: float | None = None
            ) -> tuple[dict, FlightRecord, dict]:
     """A whole descent from the ``pdi`` scenario (cached per arguments: the test files share
     runs).
 
     Args:
         od_seed: OD error draw (None: perfect OD; ``SCENARIO_OD``: the scenario's).
-        llrf_fail_at_s: Fail LLRF 1 (sim control) this long after PDI, s.
+        llrf_fail_at_s: Fail LLRF 1 (sim control ``llrf_fault``) this long after PDI, s.
         llrf_switch_at_s: Select LLRF 2 by telecommand this long after PDI, s.
         seed: Scenario seed.
+        llrf_fault: ``llrf_silent`` (no returns, BIT clean: found only where a return is
+            predicted) or ``llrf_failed`` (the unit flags it).
+        llrf2_bias_m: Range bias of LLRF 2 from PDI on (sim control ``llrf_bias``), m.
 
     Returns:
         (what the pre-descent sent, the record, :func:`summary`).
@@ -204,7 +222,9 @@ def flight(od_seed: int | str | None = SCENARIO_OD, llrf_fail_at_s: float | None
     hooks = []
     if llrf_fail_at_s is not None:
         hooks.append((llrf_fail_at_s,
-                      lambda s: s.inject_fault("llrf_failed", index=1, enabled=True)))
+                      lambda s: s.inject_fault(llrf_fault, index=1, enabled=True)))
+    if llrf2_bias_m is not None:
+        hooks.append((0.0, lambda s: s.inject_fault("llrf_bias", index=2, bias_m=llrf2_bias_m)))
     if llrf_switch_at_s is not None:
         hooks.append((llrf_switch_at_s, lambda s: s.select_llrf(2)))
     rec = fly(sc, info["pdi_obt_ns"], default_site(), hooks=hooks)

@@ -15,13 +15,14 @@ from onboard_sim.errors import CommandRejected, InvalidFaultParameter
 from onboard_sim.fsw.descent import DescentPhase, ThrustManager
 from onboard_sim.fsw.predescent import (
     BrakingTable,
+    LlrfConfig,
     LlrfManager,
     PredescentStep,
     braking_table_crc32,
     braking_thrust_dir_I,
     pack_braking_table,
 )
-from onboard_sim.rangefinders import RangeReading
+from onboard_sim.rangefinders import STATUS_BIT_FAULT, STATUS_OK, RangeReading
 from onboard_sim.spacecraft import Spacecraft
 from onboard_sim.terrain import onboard_terrain_model
 
@@ -162,10 +163,119 @@ def test_llrf_faults_through_sim_control(sc):
     assert sorted(sc.truth()["rangefinders_failed"]) == ["LLRF2", "SLRF4"]
     sc.inject_fault("clear")
     assert sc.active_faults() == {} and sc.truth()["rangefinders_failed"] == []
+    # the faults the unit's BIT misses
+    with pytest.raises(InvalidFaultParameter, match="bias_m"):
+        sc.inject_fault("llrf_bias", index=1)
+    with pytest.raises(InvalidFaultParameter, match="index"):
+        sc.inject_fault("llrf_silent", index=0)
+    sc.inject_fault("llrf_silent", index=1)
+    sc.inject_fault("llrf_bias", index=2, bias_m=500.0)
+    assert sc.active_faults() == {"llrf_silent": [1], "llrf_bias": [2]}
+    tr = sc.truth()
+    assert tr["llrf_silent"] == [1] and tr["llrf_bias_m"] == [0.0, 500.0]
+    sc.inject_fault("llrf_bias", index=2, bias_m=0.0)
+    sc.inject_fault("llrf_silent", index=1, enabled=False)
+    assert sc.active_faults() == {}
 
 
-def _reading(t, rng):
-    return RangeReading(rng, rng is not None, t)
+def _reading(t, rng, status=STATUS_OK):
+    return RangeReading(rng, rng is not None, t, status)
+
+
+def _feed(m, seconds, ranges, predict, monitoring, status=(STATUS_OK, STATUS_OK)):
+    """One sample a second of both units over ``seconds`` (``ranges``: (r1, r2), m or None)."""
+    for k in seconds:
+        t = k * 1_000_000_000
+        m.process(t, (_reading(t, ranges[0], status[0]), _reading(t, ranges[1], status[1])),
+                  predict, monitoring)
+
+
+def test_checkout_out_of_range_says_not_ranged_and_a_failed_unit_flags_its_bit():
+    """Before PDI nothing is in reach: the checkout reports the BIT and ``ranged`` false, never
+    a measured check. A unit failed before its checkout (``llrf_failed``: BIT fault in its
+    status word) is unhealthy, though no return was expected of either unit."""
+    m = LlrfManager()
+    for i in (1, 2):
+        m.power(i, True)
+        m.start_checkout(i, 0)
+    _feed(m, range(12), (None, None), lambda i: None, False,
+          status=(STATUS_BIT_FAULT, STATUS_OK))
+    co = {a["index"]: a for n, a in m.events if n == "LLRF_CHECKOUT"}
+    assert co[1]["healthy"] is False and co[1]["bit_ok"] is False
+    assert co[1]["ranged"] is False and math.isnan(co[1]["residual_m"])
+    assert co[2]["healthy"] is True and co[2]["bit_ok"] is True
+    assert co[2]["ranged"] is False and math.isnan(co[2]["residual_m"])
+    assert [a for n, a in m.events if n == "LLRF_BIT_FAULT"] == [
+        {"index": 1, "status": STATUS_BIT_FAULT}]
+    assert m.units[1].healthy is False and m.units[2].healthy is True
+    # a checkout in reach does range: ranged, with the median residual
+    m.start_checkout(2, 20_000_000_000)
+    _feed(m, range(20, 32), (None, 8_004.0), lambda i: 8_000.0, False)
+    co = [a for n, a in m.events if n == "LLRF_CHECKOUT"][-1]
+    assert co == {"index": 2, "healthy": True, "bit_ok": True, "ranged": True,
+                  "residual_m": 4.0}
+
+
+def test_range_check_in_braking_flags_a_biased_or_silent_unit():
+    """The PSPO range check on the first returns in reach (Braking), on both powered units:
+    a unit within the tolerance passes (residual reported), a unit biased beyond it or giving
+    no return is marked unhealthy; the active one also raises LLRF_INVALID. Nothing happens
+    before monitoring or while no return is predicted, and each unit is checked once."""
+    tol = LlrfConfig().checkout_tol_m
+    n = LlrfConfig().range_check_returns
+    m = LlrfManager()
+    for i in (1, 2):
+        m.power(i, True)
+    m.select(1)
+    m.events = []
+    _feed(m, range(0, 10), (None, None), lambda i: 9_000.0, False)    # not in Descent
+    _feed(m, range(10, 20), (None, None), lambda i: None, True)       # out of reach
+    assert m.events == [] and not m.units[1].range_checked
+    _feed(m, range(20, 20 + n), (9_003.0, 9_000.0 + tol + 50.0), lambda i: 9_000.0, True)
+    rc = {a["index"]: a for nm, a in m.events if nm == "LLRF_RANGE_CHECK"}
+    assert rc[1] == {"index": 1, "healthy": True, "residual_m": 3.0, "returns": n,
+                     "missed": 0}
+    assert rc[2]["healthy"] is False and rc[2]["residual_m"] == tol + 50.0
+    assert m.units[1].healthy is not False and m.units[2].healthy is False
+    assert m.units[1].residual_m == 3.0 and m.units[2].residual_m == tol + 50.0
+    assert not [e for e in m.events if e[0] == "LLRF_INVALID"]     # the standby one
+    m.events = []
+    _feed(m, range(30, 40), (9_500.0, 9_500.0), lambda i: 9_000.0, True)
+    assert [e for e in m.events if e[0] == "LLRF_RANGE_CHECK"] == []   # checked once
+    # the active unit biased: LLRF_INVALID, the path the ground's llrf_switch acts on
+    m2 = LlrfManager()
+    m2.power(1, True)
+    m2.select(1)
+    _feed(m2, range(n), (9_600.0, None), lambda i: 9_000.0, True)
+    assert ("LLRF_INVALID", {"index": 1}) in m2.events and m2.units[1].healthy is False
+    # a silent standby unit (no return, BIT clean): unhealthy after n missed returns
+    m3 = LlrfManager()
+    for i in (1, 2):
+        m3.power(i, True)
+    m3.select(1)
+    _feed(m3, range(n), (9_001.0, None), lambda i: 9_000.0, True)
+    rc = [a for nm, a in m3.events if nm == "LLRF_RANGE_CHECK" and a["index"] == 2]
+    assert rc and rc[0]["healthy"] is False and rc[0]["missed"] == n
+    assert math.isnan(rc[0]["residual_m"]) and m3.units[2].healthy is False
+    # power-cycled, a unit is range-checked afresh
+    m3.power(2, False)
+    m3.power(2, True)
+    m3.events = []
+    _feed(m3, range(10, 10 + n), (9_001.0, 8_999.0), lambda i: 9_000.0, True)
+    assert [a["healthy"] for nm, a in m3.events if nm == "LLRF_RANGE_CHECK"] == [True]
+
+
+def test_bit_fault_in_flight_invalidates_the_active_unit_at_once():
+    m = LlrfManager()
+    for i in (1, 2):
+        m.power(i, True)
+    m.select(1)
+    m.events = []
+    _feed(m, range(2), (None, 9_000.0), lambda i: None, True, status=(STATUS_BIT_FAULT, 0))
+    assert m.events[:2] == [("LLRF_BIT_FAULT", {"index": 1, "status": STATUS_BIT_FAULT}),
+                            ("LLRF_INVALID", {"index": 1})]
+    assert [e[0] for e in m.events].count("LLRF_INVALID") == 1
+    assert m.units[1].healthy is False and m.units[1].bit_ok is False
 
 
 def test_llrf_checkout_and_monitoring():

@@ -13,6 +13,8 @@ from onboard_sim.frames import dcm_to_q, q_from_rotvec, q_mul
 from onboard_sim.rangefinders import (
     NO_DATA,
     SLRF_POSITIONS_B_M,
+    STATUS_BIT_FAULT,
+    STATUS_OK,
     Llrf,
     Slrf,
     llrf_config,
@@ -210,6 +212,7 @@ def test_power_and_failure() -> None:
     ll1.failed = True
     b = ll1.read(300_000_000, r, q, M, FLAT)
     assert (b.range_m, b.valid, b.t_ns) == (None, False, 300_000_000)
+    assert a.status == STATUS_OK and b.status == STATUS_BIT_FAULT   # the unit flags itself
     assert ll1.read(1_000_000_000, r, q, M, FLAT).valid is False
     ll2.read(1_000_000_000, r, q, M, FLAT)
     ll1.failed = False
@@ -231,3 +234,27 @@ def test_power_and_failure() -> None:
     slrfs[2].failed = True
     out = read_all(slrfs, 0, *_pose(30.0), M, FLAT)
     assert [x.valid for x in out] == [True, True, False, True]
+
+
+def test_silent_and_biased_llrfs_keep_a_clean_status_word() -> None:
+    """The faults the unit's built-in test misses: silent (no returns, status OK, at once) and
+    biased (valid ranges ``bias_m`` long, status OK); the same noise draws as a healthy twin,
+    so the bias is exact; both removed, the readings are the healthy twin's."""
+    r, q = _pose(500.0)
+    unit, _ = make_llrfs(np.random.SeedSequence(7))
+    twin, _ = make_llrfs(np.random.SeedSequence(7))
+    unit.set_power(True)
+    twin.set_power(True)
+    a = unit.read(0, r, q, M, FLAT)
+    twin.read(0, r, q, M, FLAT)
+    unit.silent = True
+    b = unit.read(200_000_000, r, q, M, FLAT)
+    assert a.valid and (b.valid, b.range_m, b.t_ns, b.status) == (False, None, 200_000_000,
+                                                                  STATUS_OK)
+    unit.silent, unit.bias_m = False, 250.0
+    c, ct = unit.read(1_000_000_000, r, q, M, FLAT), twin.read(1_000_000_000, r, q, M, FLAT)
+    assert c.valid and c.status == STATUS_OK
+    assert math.isclose(c.range_m - ct.range_m, 250.0, abs_tol=1e-9)
+    unit.bias_m = 0.0
+    d, dt = unit.read(2_000_000_000, r, q, M, FLAT), twin.read(2_000_000_000, r, q, M, FLAT)
+    assert d == dt

@@ -65,11 +65,17 @@ def _paths(run: ProcedureRun) -> list[str]:
     return [b for b in run.branches if b != "touchdown_rate_flag"]
 
 
-def _dark_llrf1(reh: LockstepRehearsal) -> None:
-    # The sim has no fault for a dead LLRF: llrf_failed leaves the unit alive and returning
-    # nothing, which a checkout before PDI cannot tell from "out of range" (its documented
-    # limitation). A power relay stuck open is a dead unit: its power switch does nothing.
-    reh.sim.spacecraft.vehicle.llrfs[0].set_power = lambda on: None
+def _failed_llrf1(reh: LockstepRehearsal) -> None:
+    # LLRF 1 fails before the checkout and its built-in test flags it (sim control
+    # llrf_failed): the checkout, out of range before PDI, sees the BIT fault in the unit's
+    # status word.
+    reh.sim.spacecraft.inject_fault("llrf_failed", index=1)
+
+
+def _silent_llrf1(reh: LockstepRehearsal) -> None:
+    # LLRF 1 gives no return and its BIT sees nothing (sim control llrf_silent): only the
+    # monitoring finds it, where the terrain model predicts a return (in Braking).
+    reh.sim.spacecraft.inject_fault("llrf_silent", index=1)
 
 
 # -- the library --------------------------------------------------------------------------------
@@ -156,12 +162,13 @@ def test_pre_descent_then_descent_monitoring_land_softly(procedure) -> None:
 
 
 def test_pre_descent_selects_llrf2_when_llrf1_fails_its_checkout(procedure) -> None:
-    run = procedure("pre_descent", params={"seed": 0}, setup=_dark_llrf1)
+    run = procedure("pre_descent", params={"seed": 0}, setup=_failed_llrf1)
     assert run.state == "completed", run.error
     assert run.branches == ["llrf2_selected"]
     reh = run.rehearsal
-    checkouts = {e["index"]: e["healthy"] for e in _events(reh, "LLRF_CHECKOUT")}
-    assert checkouts == {1: False, 2: True}
+    checkouts = {e["index"]: (e["healthy"], e["bit_ok"], e["ranged"])
+                 for e in _events(reh, "LLRF_CHECKOUT")}
+    assert checkouts == {1: (False, False, False), 2: (True, True, False)}
     assert _value(reh, "llrf_active") == 2
     assert _value(reh, "llrf1_healthy") is False and _value(reh, "llrf2_healthy") is True
     assert _value(reh, "gnc_mode") == "DESCENT"
@@ -169,8 +176,7 @@ def test_pre_descent_selects_llrf2_when_llrf1_fails_its_checkout(procedure) -> N
 
 
 def test_descent_monitoring_switches_llrf_when_the_active_one_fails(procedure) -> None:
-    run = procedure("descent_monitoring",
-                    setup=lambda reh: reh.sim.spacecraft.inject_fault("llrf_failed", index=1))
+    run = procedure("descent_monitoring", setup=_silent_llrf1)
     assert run.state == "completed", run.error
     assert _paths(run) == ["llrf_switch"]
     reh = run.rehearsal
