@@ -35,8 +35,13 @@ the unit unhealthy at once (event ``LLRF_BIT_FAULT {index, status}``, and ``LLRF
   never that a measured check happened.
 * Range check (the measured part of the PSPO check, done where the terrain first comes in
   reach): in Braking and Approach, for every powered unit (the standby one too: both are
-  powered, paper "Sensor Operation plan"), the first ``range_check_returns`` samples for which
-  a return is predicted are compared with the prediction. Event ``LLRF_RANGE_CHECK {index,
+  powered, paper "Sensor Operation plan"), the first ``range_check_returns`` valid returns
+  where the terrain model is within the maximum range are compared with the prediction (the
+  active unit's first ones, each residual taken before the aiding uses that sample: the
+  aiding's gate rejects the first four innovations beyond 5σ, so the five residuals of a
+  grossly biased active unit are all taken against the navigation it has not pulled over);
+  a sample without a return counts as missed where
+  a return is expected (predicted range below ``expect_margin`` of the range). Event ``LLRF_RANGE_CHECK {index,
   healthy, residual_m, returns, missed}`` when ``range_check_returns`` valid returns (healthy
   when their median residual is within ``checkout_tol_m``) or as many missed returns have been
   seen (unhealthy, residual NaN). A unit failing it is marked unhealthy (``llrfN_healthy``
@@ -466,10 +471,13 @@ class LlrfManager:
                     co.expected += 1
                 if t_ns >= co.end_ns:
                     self._finish(co)
-            if rc_open and expected:
+            # the very first returns count (before the aiding has used them), so a unit is
+            # compared with the navigation it has not yet corrected; misses count only where a
+            # return is expected well inside the range
+            if rc_open and pred is not None and (valid or expected):
                 rc = self._range_checks.setdefault(index, _RangeCheck())
                 if valid:
-                    rc.residuals.append(u.range_m - pred)  # type: ignore[operator]
+                    rc.residuals.append(u.range_m - pred)
                 else:
                     rc.missed += 1
                 n = cfg.range_check_returns

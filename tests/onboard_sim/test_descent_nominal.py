@@ -47,6 +47,16 @@ def dispersed():
     return flight(SCENARIO_OD)
 
 
+@pytest.fixture(scope="module")
+def biased():
+    """The nominal run with LLRF 2 (the standby unit) reading 500 m long from PDI on."""
+    return flight(None, llrf2_bias_m=LLRF2_BIAS_M)
+
+
+LLRF2_BIAS_M = 500.0
+"""Range bias of LLRF 2 in the ``biased`` run, m (beyond the 200 m range-check tolerance)."""
+
+
 def _names(rec):
     return [e[1] for e in rec.events]
 
@@ -253,3 +263,63 @@ def test_terminal_main_engine_pulsed_then_cut_off_then_free_fall(run):
     assert all(c.inner_on_ns == 0 and not c.me_on for c in ff)
     print(f"\nlast main-engine pulse at {min(on_h):.2f} m clearance, free fall from "
           f"{h_ff:.2f} m clearance ({h_ff + 0.70:.2f} m SLRF height), {len(ff)} cycles")
+
+
+def _range_check_tolerance_m(rec, t_check, truth):
+    """The physical bound on a healthy unit's range-check residual, m: LLRF ±1 m (3σ), plus,
+    divided by the sine of the boresight depression (altitude / slant at the check): the
+    navigated altitude error before the first returns (the largest over the minute before the
+    check, from the truth) and 15 m of onboard terrain-model height error (3σ of the aiding's
+    5 m: the 500 m-grid copy's bilinear error), plus the navigated horizontal error times
+    tan 10° (a mare slope bound) over the same sine."""
+    sin_e = truth["alt_terrain_m"] / truth["llrf_range_m"]
+    err = [tt for t, tt, _ in rec.samples if t_check - 60.0 <= t <= t_check]
+    up = max(abs(tt["nav_err_up_m"]) for tt in err)
+    h = max(tt["nav_err_h_m"] for tt in err)
+    return 1.0 + (up + 15.0 + h * math.tan(math.radians(10.0))) / sin_e
+
+
+@pytest.mark.parametrize("which", ["run", "dispersed"])
+def test_pspo_range_check_in_braking_finds_both_units_healthy(which, request):
+    """The measured part of the PSPO check: before PDI the checkout cannot range (slant
+    ≈ 33 km > 16 km) and says so; the first returns in Braking are compared with the range
+    predicted from navigation and the terrain model, for both units (the standby one is
+    powered too); both pass, with residuals within the physical tolerance."""
+    _, rec, _ = request.getfixturevalue(which)
+    co = {a["index"]: a for _, n, a in rec.events if n == "LLRF_CHECKOUT"}
+    assert {i: (a["healthy"], a["bit_ok"], a["ranged"]) for i, a in co.items()} == {
+        1: (True, True, False), 2: (True, True, False)}
+    assert all(math.isnan(a["residual_m"]) for a in co.values())
+    checks = rec.range_checks
+    assert sorted(a["index"] for _, a, _ in checks) == [1, 2]
+    t_pdi, t_app = rec.phase_t_s["BRAKING"], rec.phase_t_s["APPROACH"]
+    for t, a, truth in checks:
+        tol = _range_check_tolerance_m(rec, t, truth)
+        print(f"\n{which}: LLRF {a['index']} range check at PDI + {t - t_pdi:.0f} s: "
+              f"residual {a['residual_m']:+.2f} m, tolerance {tol:.1f} m")
+        assert t_pdi < t < t_app
+        assert a["healthy"] is True and a["returns"] == 5 and a["missed"] == 0
+        assert abs(a["residual_m"]) <= tol, (a, tol)
+    assert rec.tm_end["llrf1_healthy"] is True and rec.tm_end["llrf2_healthy"] is True
+    assert rec.tm_end["llrf1_bit_ok"] is True and rec.tm_end["llrf2_bit_ok"] is True
+    assert math.isfinite(rec.tm_end["llrf1_residual_m"])
+    assert not [n for _, n, _ in rec.events if n in ("LLRF_INVALID", "LLRF_BIT_FAULT")]
+
+
+def test_pspo_range_check_flags_a_biased_standby_unit_and_changes_nothing_else(run, biased):
+    """LLRF 2 reads 500 m long (sim control ``llrf_bias``, BIT clean): its range check fails
+    (residual the bias, within the same tolerance), ``llrf2_healthy`` goes false, so the
+    ground's llrf_switch would refuse it; LLRF 1 passes. Pure monitoring: the flight is the
+    nominal one, bit for bit."""
+    _, rec, s = biased
+    _, rec0, s0 = run
+    rc = {a["index"]: (t, a, truth) for t, a, truth in rec.range_checks}
+    t, a, truth = rc[2]
+    tol = _range_check_tolerance_m(rec, t, truth)
+    assert a["healthy"] is False and abs(a["residual_m"] - LLRF2_BIAS_M) <= tol, (a, tol)
+    assert rc[1][1]["healthy"] is True
+    assert rec.tm_end["llrf2_healthy"] is False and rec.tm_end["llrf1_healthy"] is True
+    assert rec.tm_end["llrf2_bit_ok"] is True
+    assert not [n for _, n, _ in rec.events if n == "LLRF_INVALID"]
+    assert s == s0 | {"rtf": s["rtf"]}
+    assert rec.touchdown == rec0.touchdown

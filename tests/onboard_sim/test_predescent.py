@@ -230,8 +230,12 @@ def test_range_check_in_braking_flags_a_biased_or_silent_unit():
     m.events = []
     _feed(m, range(0, 10), (None, None), lambda i: 9_000.0, False)    # not in Descent
     _feed(m, range(10, 20), (None, None), lambda i: None, True)       # out of reach
+    # at the edge of the range (predicted beyond 0.95 × 16 km): no miss counted
+    _feed(m, range(20, 25), (None, None), lambda i: 15_500.0, True)
     assert m.events == [] and not m.units[1].range_checked
-    _feed(m, range(20, 20 + n), (9_003.0, 9_000.0 + tol + 50.0), lambda i: 9_000.0, True)
+    # the first returns count, wherever the terrain model is within the range
+    _feed(m, range(25, 27), (15_503.0, 15_500.0 + tol + 50.0), lambda i: 15_500.0, True)
+    _feed(m, range(27, 25 + n), (9_003.0, 9_000.0 + tol + 50.0), lambda i: 9_000.0, True)
     rc = {a["index"]: a for nm, a in m.events if nm == "LLRF_RANGE_CHECK"}
     assert rc[1] == {"index": 1, "healthy": True, "residual_m": 3.0, "returns": n,
                      "missed": 0}
