@@ -99,7 +99,9 @@ def _llrf_contingency(switch: Callable[..., Any]) -> bool:
     """Switch to the other LLRF if it is healthy; False when none is left."""
     failed = int(tm("llrf_active"))
     other = 3 - failed
-    log(f"LLRF_INVALID: LLRF {failed} gives no range where the terrain is in reach")
+    log(f"LLRF_INVALID: LLRF {failed} declared invalid (no range where the terrain is in "
+        f"reach, a BIT fault or a failed range check: BIT ok {tm(f'llrf{failed}_bit_ok')}, "
+        f"residual {tm(f'llrf{failed}_residual_m')} m)")
     if not tm(f"llrf{other}_healthy"):
         branch("llrf_none_left")
         log(f"LLRF {other} is not healthy either: the descent goes on on inertial navigation")
