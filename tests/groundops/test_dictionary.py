@@ -38,8 +38,9 @@ def test_descent_packet_carries_the_navigation_state_at_10_hz():
         assert n in names, n
     units = {p.name: (p.type, p.unit) for p in pk.parameters}
     assert [units[n] for n in nav] == [("f64", "m")] * 3 + [("f32", "m/s")] * 3 + [("f32", "kg")]
-    # the 18 parameters before (enum u8, 10 f32, 4 bool, 2 u8, u16: 49 bytes) + 3 f64 + 4 f32
-    assert pk.layout.size == 49 + 24 + 16
+    # the 18 parameters before (enum u8, 10 f32, 4 bool, 2 u8, u16: 49 bytes) + 3 f64 + 4 f32,
+    # and the LLRF status words and PSPO residuals (2 bool + 2 f32)
+    assert pk.layout.size == 49 + 24 + 16 + 2 + 8
     values = {p.name: 0 for p in pk.parameters}
     values.update(descent_phase="BRAKING", nav_r_BM_I_x_m=1_750_123.456789,
                   nav_v_BM_I_z_mps=-1234.5, nav_mass_est_kg=447.25)
