@@ -139,17 +139,19 @@ class Simulation:
         sc = self.spacecraft
         # A checkpoint scenario (pdi, terminal) starts with the clock already running.
         self.scheduler.time_ns = sc.time_ns
-        # FSW before physics at a shared instant, as Spacecraft.advance does: a run in the
-        # Simulation and the same run through the facade are the same trajectory, bit for bit.
+        # Physics is no task of its own: the steps due since the vehicle's clock run in one
+        # compiled burst when something reads or changes the truth (the FSW cycle, a truth
+        # sample, the end of advance_to), see _physics_to. The order at a shared instant stays
+        # FSW before physics, as Spacecraft.advance does: a run in the Simulation and the same
+        # run through the facade are the same trajectory, bit for bit.
         self.scheduler.add("fsw", sc.fsw_period_ns, self._fsw_cycle)
-        self.scheduler.add("physics", sc.physics_period_ns, lambda _t: sc.step_physics())
         self.hk_tasks = {}
         for pk in self.dictionary.packets.values():
             self.hk_tasks[pk.name] = self.scheduler.add(
                 f"hk:{pk.name}", pk.interval_ms * 1_000_000,
                 lambda _t, name=pk.name: self._send_hk(name))
         if self.send_truth is not None:
-            self.scheduler.add("truth", self.truth_period_ns, lambda _t: self._send_truth())
+            self.scheduler.add("truth", self.truth_period_ns, self._send_truth)
         self._event("BOOT", {})
 
     @property
@@ -163,8 +165,30 @@ class Simulation:
         return self.spacecraft.epoch_ns + self.scheduler.time_ns
 
     def advance_to(self, t_ns: int) -> None:
-        """Run the vehicle up to simulation time ``t_ns``."""
+        """Run the vehicle up to simulation time ``t_ns``.
+
+        Afterwards every task and physics step due at or before ``t_ns`` has run, so the truth
+        vehicle reads the end of the physics step that started at or before ``t_ns`` (up to one
+        physics period ahead of the clock). A fault injected now acts from the next physics
+        step on; a telecommand submitted now executes at the next FSW cycle.
+        """
         self.scheduler.run_until(t_ns)
+        self._physics_to(t_ns, inclusive=True)
+
+    def _physics_to(self, t_ns: int, *, inclusive: bool) -> None:
+        """Take the physics steps due before ``t_ns`` (or at it too) in one compiled burst.
+
+        Step k starts at the vehicle's clock plus k physics periods. Between two FSW cycles
+        nothing but the truth task and sim control looks at the truth vehicle, so stepping late
+        and in bursts gives the same states as a per-step task (``Vehicle.step_many`` equals
+        single steps bit for bit).
+        """
+        veh = self.spacecraft.vehicle
+        dt_ns = self.spacecraft.physics_period_ns
+        lag_ns = t_ns - veh.time_ns
+        n = lag_ns // dt_ns + 1 if inclusive else -(-lag_ns // dt_ns)
+        if n > 0:
+            veh.step_many(n, dt_ns)
 
     def step_cycles(self, count: int = 1) -> None:
         """Run ``count`` flight-software cycles."""
@@ -210,8 +234,7 @@ class Simulation:
 
     def _send_hk(self, name: str) -> None:
         pk = self.dictionary.packets[name]
-        values = self.housekeeping_values()
-        self._emit_tm(3, 25, pk.encode(values))
+        self._emit_tm(3, 25, pk.encode(self._hk_snapshot()))
 
     def housekeeping_values(self) -> dict[str, Any]:
         """Every housekeeping parameter's engineering value, by name (FSW view, not truth).
@@ -219,19 +242,28 @@ class Simulation:
         A parameter the flight software does not (yet) provide goes out as "unavailable": NaN for
         floats, 0 / False / the first enumeration label otherwise, so a packet is never lost.
         """
-        values: dict[str, Any] = dict(self._unavailable)
+        return dict(self._hk_snapshot())
+
+    def _hk_snapshot(self) -> dict[str, Any]:
+        """:meth:`housekeeping_values`, shared (do not modify) by the packets of one instant."""
         # Packets due at the same instant share one FSW snapshot (it changes only per cycle).
         key = (self.scheduler.time_ns, self.spacecraft.fsw.cycles)
         if self._tm_cache_key != key:
-            self._tm_cache = self.spacecraft.telemetry()
+            values: dict[str, Any] = dict(self._unavailable)
+            values.update(self.spacecraft.telemetry())
+            self._tm_cache = values
             self._tm_cache_key = key
-        values.update(self._tm_cache)
+        values = self._tm_cache
+        # The counters move with telecommands, not with the FSW cycle: read them every time.
         values["tc_accepted_count"] = self.counters.tc_accepted & 0xFFFF
         values["tc_rejected_count"] = self.counters.tc_rejected & 0xFFFF
         return values
 
-    def _send_truth(self) -> None:
+    def _send_truth(self, t_ns: int) -> None:
         assert self.send_truth is not None
+        # The sample at t reads the truth after the physics step starting at t (FSW, physics,
+        # then the samples at a shared instant).
+        self._physics_to(t_ns, inclusive=True)
         truth = self.spacecraft.truth()
         truth["obt_ns"] = self.obt_ns
         self.send_truth(truth)
@@ -276,7 +308,9 @@ class Simulation:
                                     "subtype": (rej.tc.subtype or 0) if rej.tc else 0,
                                     "code": self.dictionary.code(rej.code_name)})
 
-    def _fsw_cycle(self, _t_ns: int) -> None:
+    def _fsw_cycle(self, t_ns: int) -> None:
+        # The sensors are read at t: every physics step that starts before t, none at t.
+        self._physics_to(t_ns, inclusive=False)
         while self._pending:
             self._execute(self._pending.popleft().tc)
         for name, args in self.spacecraft.step_fsw():

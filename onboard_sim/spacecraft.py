@@ -1,7 +1,9 @@
 """The facade the onboard node drives: truth vehicle + flight software for one vehicle.
 
-The node's scheduler calls :meth:`Spacecraft.step_physics` every ``physics_period_ns`` and
-:meth:`Spacecraft.step_fsw` every ``fsw_period_ns`` (a whole multiple), in integer ns. The FSW
+The truth advances in physics steps of ``physics_period_ns`` (:meth:`Spacecraft.step_physics`,
+or the vehicle's compiled ``step_many`` bursts that :meth:`advance` and the node's
+:class:`~onboard_sim.simulation.Simulation` run between FSW cycles) and
+:meth:`Spacecraft.step_fsw` runs every ``fsw_period_ns`` (a whole multiple), in integer ns. The FSW
 sees only sensor outputs and commands; thruster commands issued by a cycle cover the next
 ``fsw_period_ns`` of physics steps from the time of the call, on the physics grid, so the order
 of the two calls at a shared instant does not matter as long as it is always the same.

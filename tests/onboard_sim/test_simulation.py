@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import hashlib
+import json
 
 import pytest
 from spacepackets.ecss import PusTc
 
 from groundops.dictionary import load
 from groundops.packets import decode_tm, encode_tc
+from onboard_sim.errors import CommandRejected
 from onboard_sim.scheduler import Scheduler
 from onboard_sim.simulation import Simulation
 
@@ -131,3 +133,107 @@ def test_execution_refusal_says_why_on_the_wire():
            if r.tc_seq_count == 2 and r.stage == "completed"][0]
     assert not rep.success and rep.code == 0x0501
     assert "ahead" in rep.text
+
+
+S = 1_000_000_000
+DT = 10_000_000        # lunar-orbit physics period, ns
+FSW = 100_000_000      # lunar-orbit FSW period, ns
+
+# Sim-control faults and telecommands between cycles, off the physics and FSW grids and on them.
+_PLAN: list[tuple[int, str, object]] = [
+    (2_500_000_000, "tc", ("SET_MODE", {"mode": "SAFE"})),
+    (3_333_000_000, "tc", ("SET_FDIR", {"check": "SUN_SAFE", "enabled": False})),
+    (4_123_456_789, "fault", ("rate_spike", {"axis": "y", "delta_dps": 2.0})),
+    (5_005_000_000, "fault", ("thruster_stuck_on", {"index": 3})),
+    (7_777_000_001, "fault", ("clear", {})),
+    (9_000_000_000, "tc", ("SET_MODE", {"mode": "NORMAL"})),
+    (9_000_000_000, "fault", ("sun_sensors_blind", {"enabled": True})),
+    (11_010_000_000, "fault", ("clear", {})),
+]
+_END_NS = 14 * S
+
+
+def _simulation_run() -> tuple[list[dict], list[dict], list[str], list[int], dict]:
+    """The plan in a Simulation (advanced in uneven 13.7 ms chunks): truth samples, the FSW
+    telemetry at each sample, onboard event names, MODE_CHANGE times and the final state."""
+    out: list[bytes] = []
+    truth: list[dict] = []
+    fsw: list[dict] = []
+    sim = Simulation("lunar-orbit", 3, dictionary=D, send_tm=out.append,
+                     send_truth=lambda t: (truth.append(t), fsw.append(sim.spacecraft.telemetry())))
+    seq = 0
+    for t_ns, kind, (name, args) in _PLAN:
+        while sim.time_ns + 13_700_000 < t_ns:
+            sim.advance_to(sim.time_ns + 13_700_000)
+        sim.advance_to(t_ns)
+        if kind == "tc":
+            seq += 1
+            sim.submit_tc(_tc(name, args, seq))
+        else:
+            sim.spacecraft.inject_fault(name, **args)
+    sim.advance_to(_END_NS)
+    pkts = _decoded(out)
+    events = [p.content[0].name for p in pkts if p.service == 5]
+    mode_changes = [p.obt_ns - D.epoch_ns for p in pkts
+                    if p.service == 5 and p.content[0].name == "MODE_CHANGE"]
+    final = {"truth": sim.spacecraft.truth(), "telemetry": sim.spacecraft.telemetry()}
+    return truth, fsw, events, mode_changes, final
+
+
+def _facade_run(sample_times: list[int]) -> tuple[list[dict], list[dict], list[str], dict]:
+    """The same plan through ``Spacecraft.advance``, which runs physics in compiled bursts: a
+    fault given at T acts from the first physics step after T, a command submitted at T executes
+    just before the first FSW cycle after T; a truth sample at t is the state after the physics
+    step starting at t."""
+    from onboard_sim.spacecraft import Spacecraft
+
+    sc = Spacecraft("lunar-orbit", 3, epoch_ns=D.epoch_ns)
+    actions = []   # (vehicle time, order, what): faults at the step end, commands at the cycle
+    for i, (t_ns, kind, what) in enumerate(_PLAN):
+        at = (t_ns // DT + 1) * DT if kind == "fault" else (t_ns // FSW + 1) * FSW
+        actions.append((at, i, kind, what))
+    samples = [(t + DT, -1, "sample", None) for t in sample_times]
+    truth: list[dict] = []
+    fsw: list[dict] = []
+    events: list[str] = []
+    for at, _, kind, what in sorted(actions + samples, key=lambda a: (a[0], a[1])):
+        events += [n for n, _ in sc.advance(at - sc.time_ns)]
+        if kind == "sample":
+            truth.append(sc.truth())
+            fsw.append(sc.telemetry())
+        elif kind == "tc":
+            try:
+                sc.execute_command(*what)
+            except CommandRejected:
+                pass    # the Simulation answers it with a completion failure
+        else:
+            sc.inject_fault(what[0], **what[1])
+    events += [n for n, _ in sc.advance((_END_NS // DT + 1) * DT - sc.time_ns)]
+    return truth, fsw, events, {"truth": sc.truth(), "telemetry": sc.telemetry()}
+
+
+def test_simulation_and_facade_fly_the_same_run_bit_for_bit():
+    """A Simulation run (physics stepped lazily, in bursts between FSW cycles and truth samples)
+    and the same scenario through the facade ``Spacecraft.advance`` give identical truth
+    samples, FSW telemetry and onboard events (==, every float), across sim-control faults and
+    telecommands arriving between cycles, off the grids and on them. A telecommand executes at
+    the first FSW cycle after it arrives (the mode changes are stamped there)."""
+    truth, fsw, events, mode_changes, final = _simulation_run()
+    assert len(truth) == _END_NS // 100_000_000 + 1
+    times = [t.pop("obt_ns") - D.epoch_ns for t in truth]
+    assert times == [k * 100_000_000 for k in range(len(truth))]
+    f_truth, f_fsw, f_events, f_final = _facade_run(times)
+    # Compared through their JSON text: every float exactly, and NaN (unavailable) equal to NaN.
+    assert json.dumps(truth, sort_keys=True) == json.dumps(f_truth, sort_keys=True)
+    assert json.dumps(fsw, sort_keys=True) == json.dumps(f_fsw, sort_keys=True)
+    assert json.dumps(final, sort_keys=True) == json.dumps(f_final, sort_keys=True)
+    onboard = [e for e in events if e not in ("BOOT", "TC_REJECTED")]
+    assert onboard == [e for e in f_events if e in D.events]
+    # SAFE arrived on the 2.5 s tick, after that cycle ran: it executed at 2.6 s. FDIR off
+    # (3.333 s) shows from the 3.4 s cycle on; NORMAL at 9 s was refused (rates after the spike).
+    assert mode_changes == [2_600_000_000]
+    assert [f["fdir_sun_enabled"] for f in fsw[33:35]] == [True, False]
+    assert events.count("TC_REJECTED") == 1
+    # The faults did something: the stuck thruster fired, the spike moved the rates.
+    assert any(t["thr_on"][3] for t in truth[51:77])
+    assert truth[42]["omega_BI_B_rps"] != truth[41]["omega_BI_B_rps"]
