@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,24 @@ _STRUCT_PREFIX = ">"
 SEVERITIES = ("info", "low", "medium", "high")
 LIMIT_SEVERITIES = ("warning", "critical")
 CRITICALITIES = ("normal", "critical")
+
+
+def _enum_raw_tm(labels: Mapping[str, int] | None, value: Any) -> int:
+    """:meth:`Field.to_raw_tm` of an ``enum`` field."""
+    return labels[value] if isinstance(value, str) and labels else int(value)
+
+
+def _bool_raw_tm(value: Any) -> int:
+    """:meth:`Field.to_raw_tm` of a ``bool`` field."""
+    return int(bool(value))
+
+
+def _int_raw_tm(lo: int, hi: int, value: Any) -> int:
+    """:meth:`Field.to_raw_tm` of an uncalibrated integer field: NaN -> 0, saturated."""
+    raw = float(value)
+    if not math.isfinite(raw):
+        return 0
+    return min(hi, max(lo, int(round(raw))))
 
 
 @dataclass(frozen=True)
@@ -183,20 +202,32 @@ class Field:
         ground sees the saturated value) rather than dropping the packet.
         """
         if self.type == "enum":
-            return self.enum[value] if isinstance(value, str) and self.enum else int(value)
+            return _enum_raw_tm(self.enum, value)
         if self.type == "bool":
-            return int(bool(value))
+            return _bool_raw_tm(value)
         if self.type == "bytes":
             return self._to_bytes(value, strict=False)  # type: ignore[return-value]
         raw = float(value)
         if self.calibration and math.isfinite(raw):
             raw = self._invert_calibration(raw)
         if self.type.startswith(("u", "i")):
-            lo, hi = _INT_RANGES[self.type]
-            if not math.isfinite(raw):
-                return 0
-            return min(hi, max(lo, int(round(raw))))
+            return _int_raw_tm(*_INT_RANGES[self.type], raw)
         return raw
+
+    def tm_converter(self) -> Callable[[Any], int | float | bytes]:
+        """:meth:`to_raw_tm` specialised once for this field's type (the housekeeping hot path).
+
+        The returned function gives exactly ``to_raw_tm``'s result (a test checks both agree).
+        """
+        if self.type == "bytes" or self.calibration:
+            return self.to_raw_tm
+        if self.type == "enum":
+            return partial(_enum_raw_tm, self.enum)
+        if self.type == "bool":
+            return _bool_raw_tm
+        if self.type.startswith(("u", "i")):
+            return partial(_int_raw_tm, *_INT_RANGES[self.type])
+        return float
 
     def _check_range(self, value: float) -> None:
         unit = f" {self.unit}" if self.unit else ""
@@ -241,6 +272,7 @@ class _Layout:
         self.fields = tuple(fields)
         self._struct = struct.Struct(_STRUCT_PREFIX + "".join(f.fmt for f in fields))
         self._has_bytes = any(f.type == "bytes" for f in self.fields)
+        self._tm_plan = tuple((f.name, f.tm_converter()) for f in self.fields)
 
     @property
     def size(self) -> int:
@@ -263,7 +295,7 @@ class _Layout:
 
     def pack_tm(self, values: Mapping[str, Any]) -> bytes:
         """Engineering telemetry values -> bytes (saturating, NaN allowed; see Field.to_raw_tm)."""
-        return self._struct.pack(*[f.to_raw_tm(values[f.name]) for f in self.fields])
+        return self._struct.pack(*[conv(values[name]) for name, conv in self._tm_plan])
 
     def unpack_raw(self, data: bytes) -> tuple[Any, ...]:
         """Bytes -> raw values (a ``bytes`` field as its hex string). Raises struct.error if the

@@ -17,6 +17,7 @@ import struct
 from dataclasses import dataclass
 from typing import Any
 
+from fastcrc import crc16
 from spacepackets.ccsds.time import CdsShortTimestamp
 from spacepackets.ecss import PusTc, PusTm
 from spacepackets.ecss.fields import PacketFieldU16
@@ -55,6 +56,15 @@ ST1_STAGE = {1: ("accepted", True), 2: ("accepted", False), 3: ("started", True)
              7: ("completed", True), 8: ("completed", False)}
 _VERIF_PARAMS = ManagedParamsVerification(bytes_step_id=1, bytes_err_code=2)
 _TM_PARAMS = ManagedParams(timestamp_len=TIMESTAMP_LEN)
+_CDS = struct.Struct(">BHI")
+_CDS_SHORT_PFIELD = 0x40
+#: TM primary header + PUS-C secondary header up to the stamp: packet id, sequence control,
+#: data length; PUS version | time reference, service, subtype, message counter, destination id.
+_TM_HEAD = struct.Struct(">HHHBBBHH")
+_TM_PACKET_ID = 0x0800              # version 0, type TM, secondary header present (| APID)
+_SEQ_UNSEGMENTED = 0xC000
+_PUS_C_TM = 0x20                    # PUS version 2, spacecraft time reference 0
+_CRC = struct.Struct(">H")
 
 
 def cds_from_ns(t_ns: int) -> bytes:
@@ -65,17 +75,17 @@ def cds_from_ns(t_ns: int) -> bytes:
     """
     ms_total = t_ns // _NS_PER_MS
     days, ms_of_day = divmod(ms_total, _MS_PER_DAY)
-    return CdsShortTimestamp(days + _CCSDS_TO_UNIX_DAYS, ms_of_day).pack()
+    days += _CCSDS_TO_UNIX_DAYS
+    if 0 <= days <= 0xFFFF:
+        # spacepackets' layout (P-field, u16 days, u32 ms of day) without building its object
+        return _CDS.pack(_CDS_SHORT_PFIELD, days, ms_of_day)
+    return CdsShortTimestamp(days, ms_of_day).pack()  # out of range: spacepackets says why
 
 
 def ns_from_cds(stamp: bytes) -> int:
     """CDS-short stamp (7 bytes) -> Unix-epoch nanoseconds."""
     ts = CdsShortTimestamp.unpack(bytes(stamp))
     return ((ts.ccsds_days - _CCSDS_TO_UNIX_DAYS) * _MS_PER_DAY + ts.ms_of_day) * _NS_PER_MS
-
-
-_CDS = struct.Struct(">BHI")
-_CDS_SHORT_PFIELD = 0x40
 
 
 def _fast_ns_from_cds(stamp: bytes) -> int:
@@ -201,11 +211,25 @@ def decode_tc(raw: bytes, dictionary: Dictionary) -> ReceivedTc:
 
 def encode_tm(*, apid: int, service: int, subtype: int, seq_count: int, obt_ns: int,
               source_data: bytes, message_counter: int = 0) -> bytes:
-    """Build a PUS-C TM space packet stamped with onboard time ``obt_ns`` (Unix ns)."""
-    tm = PusTm(service=service, message_subtype=subtype, apid=apid, seq_count=seq_count & 0x3FFF,
-               timestamp=cds_from_ns(obt_ns), source_data=source_data,
-               message_counter=message_counter & 0xFFFF)
-    return tm.pack()
+    """Build a PUS-C TM space packet stamped with onboard time ``obt_ns`` (Unix ns).
+
+    The bytes are spacepackets' ``PusTm(...).pack()`` (a test checks it), packed here with one
+    ``struct`` call and the same C CRC: every housekeeping packet takes this path. Fields out of
+    their wire range go to spacepackets, which refuses them with its own message.
+    """
+    # CCSDS data length: secondary header (7 bytes + stamp) + source data + CRC, minus one
+    data_len = 7 + TIMESTAMP_LEN + len(source_data) + 2 - 1
+    if not (0 <= apid <= 0x7FF and 0 <= service <= 0xFF and 0 <= subtype <= 0xFF
+            and data_len <= 0xFFFF):
+        tm = PusTm(service=service, message_subtype=subtype, apid=apid,
+                   seq_count=seq_count & 0x3FFF, timestamp=cds_from_ns(obt_ns),
+                   source_data=source_data, message_counter=message_counter & 0xFFFF)
+        return bytes(tm.pack())
+    body = b"".join((
+        _TM_HEAD.pack(_TM_PACKET_ID | apid, _SEQ_UNSEGMENTED | (seq_count & 0x3FFF), data_len,
+                      _PUS_C_TM, service, subtype, message_counter & 0xFFFF, 0),
+        cds_from_ns(obt_ns), source_data))
+    return body + _CRC.pack(crc16.ibm_3740(body))
 
 
 #: Longest failure text carried in an ST[01] failure notice (UTF-8 bytes).

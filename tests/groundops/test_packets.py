@@ -192,3 +192,45 @@ def test_failure_notice_carries_the_reason_in_words(d):
     long = packets.encode_verification(apid=0x42, subtype=packets.ST1_COMPLETE_FAIL, tc=tc,
                                        seq_count=2, obt_ns=d.epoch_ns, code=1, text="é" * 500)
     assert len(packets.decode_tm(long, d).content.text.encode()) <= packets.MAX_FAILURE_TEXT
+
+
+def test_tm_encoding_is_spacepackets_bytes():
+    """encode_tm packs the header itself (the housekeeping hot path): its bytes are exactly
+    spacepackets' PusTm(...).pack() and cds_from_ns spacepackets' CDS-short stamp, over random
+    headers, stamps and source lengths (0..300 bytes)."""
+    import random
+
+    from spacepackets.ccsds.time import CdsShortTimestamp
+    from spacepackets.ecss import PusTm
+
+    rng = random.Random(11)
+    for _ in range(400):
+        apid, service, subtype = rng.randrange(0x800), rng.randrange(256), rng.randrange(256)
+        seq, counter = rng.randrange(-5, 40_000), rng.randrange(0, 80_000)
+        obt_ns = rng.randrange(0, 4_000_000_000) * 1_000_000_000 + rng.randrange(0, 10**9)
+        src = rng.randbytes(rng.choice((0, 1, 2, 37, 300)))
+        ms, day_ms = divmod(obt_ns // 1_000_000, 86_400_000)
+        stamp = CdsShortTimestamp(ms + 4383, day_ms).pack()
+        assert packets.cds_from_ns(obt_ns) == stamp
+        ref = PusTm(service=service, message_subtype=subtype, apid=apid, seq_count=seq & 0x3FFF,
+                    timestamp=stamp, source_data=src, message_counter=counter & 0xFFFF).pack()
+        raw = packets.encode_tm(apid=apid, service=service, subtype=subtype, seq_count=seq,
+                                obt_ns=obt_ns, source_data=src, message_counter=counter)
+        assert raw == bytes(ref)
+        assert int.from_bytes(raw[-2:], "big") == crc16_ccitt_false(raw[:-2])
+
+
+def test_housekeeping_converters_are_to_raw_tm(d):
+    """The per-field converters the housekeeping layouts use give to_raw_tm's raw value for
+    every parameter of the dictionary, including NaN, ±inf, out-of-range and boolean inputs."""
+    samples = [0, 1, -1, 0.49, 0.5, 1.5, -2.5, 255.6, 70_000, -70_000, 1e30, float("nan"),
+               float("inf"), float("-inf"), True, False]
+    for p in d.parameters.values():
+        conv = p.tm_converter()
+        values = list(p.enum) if p.type == "enum" else [b"\x01\x02", "a1", [1, 2]] \
+            if p.type == "bytes" else samples
+        if p.type == "enum":
+            values += [0, 1, True]
+        for v in values:
+            ref, got = p.to_raw_tm(v), conv(v)
+            assert type(got) is type(ref) and (got == ref or (got != got and ref != ref)), (p.name, v)
