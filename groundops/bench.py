@@ -181,13 +181,33 @@ def bench_tc(count: int = 200) -> Iterator[dict[str, Any]]:
                           samples=len(vals), of=count, speed=1)
 
 
-def _sim_rtf(sim: Any, seconds: float) -> tuple[float, float]:
-    t0 = time.perf_counter()
+class _Clocks:
+    """Wall and process CPU time of a timed block, s.
+
+    On a shared machine the wall time includes waiting for a core; the process CPU time does not,
+    so ``sim_s / cpu_s`` is what a free core would give (both are reported).
+    """
+
+    def __enter__(self) -> "_Clocks":
+        self._w0, self._c0 = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.wall_s = time.perf_counter() - self._w0
+        self.cpu_s = time.process_time() - self._c0
+
+    def context(self, sim_s: float) -> dict[str, float]:
+        """Figure context: wall and CPU seconds and the real-time factor against CPU time."""
+        return {"wall_s": round(self.wall_s, 2), "cpu_s": round(self.cpu_s, 2),
+                "real_time_factor_cpu": round(sim_s / self.cpu_s, 1)}
+
+
+def _sim_rtf(sim: Any, seconds: float) -> tuple[float, _Clocks]:
     end_ns = sim.time_ns + int(seconds * 1e9)
-    while sim.time_ns < end_ns:
-        sim.step_cycles(10)
-    wall = time.perf_counter() - t0
-    return seconds / wall, wall
+    with _Clocks() as clocks:
+        while sim.time_ns < end_ns:
+            sim.step_cycles(10)
+    return seconds / clocks.wall_s, clocks
 
 
 def bench_sim(seconds: float | None = None) -> Iterator[dict[str, Any]]:
@@ -208,9 +228,9 @@ def bench_sim(seconds: float | None = None) -> Iterator[dict[str, Any]]:
     r = math.sqrt(sum(x * x for x in truth["r_BM_I_m"]))
     period_s = 2 * math.pi * math.sqrt(r**3 / 4.9028e12)
     run_s = seconds or period_s
-    rtf, wall = _sim_rtf(sim, run_s)
+    rtf, clocks = _sim_rtf(sim, run_s)
     yield _figure("sim", "real_time_factor_normal_orbit", round(rtf, 1), "sim s / wall s",
-                  sim_seconds=round(run_s, 1), wall_s=round(wall, 2), tm_packets=n[0])
+                  sim_seconds=round(run_s, 1), **clocks.context(run_s), tm_packets=n[0])
 
     sim = Simulation(dictionary=d, send_tm=lambda _p: None)
     sim.step_cycles(10)
@@ -225,10 +245,10 @@ def bench_sim(seconds: float | None = None) -> Iterator[dict[str, Any]]:
     # Ignition 10 min ahead leaves room for the forward slew and settling, as the planner does.
     start_s = (sim.obt_ns + 600_000_000_000) / 1e9
     sim.submit_tc(encode_tc(d.commands["DV_START"], {"start_obt_s": start_s}, seq_count=2))
-    rtf, wall = _sim_rtf(sim, 1200.0)
+    rtf, clocks = _sim_rtf(sim, 1200.0)
     state = sim.housekeeping_values().get("dvs_state")
     yield _figure("sim", "real_time_factor_doi_sequence", round(rtf, 1), "sim s / wall s",
-                  sim_seconds=1200.0, wall_s=round(wall, 2), final_sequencer_state=state)
+                  sim_seconds=1200.0, **clocks.context(1200.0), final_sequencer_state=state)
 
 
 def bench_descent(seed: int = 0) -> Iterator[dict[str, Any]]:
@@ -245,15 +265,15 @@ def bench_descent(seed: int = 0) -> Iterator[dict[str, Any]]:
     yield _figure("descent", "pdi_checkpoint_build_s", round(build, 2), "s",
                   sim_seconds=round(sim.time_ns / 1e9, 1))
     start_ns = sim.time_ns
-    t0 = time.perf_counter()
     limit_ns = start_ns + 2000 * 10**9
-    while sim.spacecraft.mode != "LANDED" and sim.time_ns < limit_ns:
-        sim.step_cycles(10)
-    wall = time.perf_counter() - t0
+    with _Clocks() as clocks:
+        while sim.spacecraft.mode != "LANDED" and sim.time_ns < limit_ns:
+            sim.step_cycles(10)
     sim_s = (sim.time_ns - start_ns) / 1e9
     td = sim.spacecraft.truth().get("touchdown") or {}
-    yield _figure("descent", "real_time_factor_descent", round(sim_s / wall, 1), "sim s / wall s",
-                  sim_seconds=round(sim_s, 1), wall_s=round(wall, 2), tm_packets=n[0],
+    yield _figure("descent", "real_time_factor_descent", round(sim_s / clocks.wall_s, 1),
+                  "sim s / wall s", sim_seconds=round(sim_s, 1), **clocks.context(sim_s),
+                  tm_packets=n[0],
                   landed=sim.spacecraft.mode == "LANDED",
                   touchdown_v_vertical_mps=td.get("v_vertical_mps"),
                   miss_m=td.get("miss_m"))
@@ -263,15 +283,14 @@ def bench_descent(seed: int = 0) -> Iterator[dict[str, Any]]:
 
     sc = Spacecraft("pdi", seed)
     start_ns = sc.time_ns
-    t0 = time.perf_counter()
     step = 10 * sc.fsw_period_ns
-    while sc.mode != "LANDED" and sc.time_ns < start_ns + 2000 * 10**9:
-        sc.advance(step)
-    wall = time.perf_counter() - t0
+    with _Clocks() as clocks:
+        while sc.mode != "LANDED" and sc.time_ns < start_ns + 2000 * 10**9:
+            sc.advance(step)
     sim_s = (sc.time_ns - start_ns) / 1e9
-    yield _figure("descent", "real_time_factor_descent_without_tm", round(sim_s / wall, 1),
-                  "sim s / wall s", sim_seconds=round(sim_s, 1), wall_s=round(wall, 2),
-                  landed=sc.mode == "LANDED")
+    yield _figure("descent", "real_time_factor_descent_without_tm",
+                  round(sim_s / clocks.wall_s, 1), "sim s / wall s", sim_seconds=round(sim_s, 1),
+                  **clocks.context(sim_s), landed=sc.mode == "LANDED")
 
 
 def run(name: str, *, seconds: float | None = None, count: int = 200) -> Iterator[dict[str, Any]]:
