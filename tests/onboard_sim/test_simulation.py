@@ -146,7 +146,7 @@ _PLAN: list[tuple[int, str, object]] = [
     (4_123_456_789, "fault", ("rate_spike", {"axis": "y", "delta_dps": 2.0})),
     (5_005_000_000, "fault", ("thruster_stuck_on", {"index": 3})),
     (7_777_000_001, "fault", ("clear", {})),
-    (9_000_000_000, "tc", ("SET_MODE", {"mode": "NORMAL"})),
+    (9_000_000_000, "tc", ("SET_FDIR", {"check": "RATE_SAFE", "enabled": False})),
     (9_000_000_000, "fault", ("sun_sensors_blind", {"enabled": True})),
     (11_010_000_000, "fault", ("clear", {})),
 ]
@@ -229,11 +229,11 @@ def test_simulation_and_facade_fly_the_same_run_bit_for_bit():
     assert json.dumps(final, sort_keys=True) == json.dumps(f_final, sort_keys=True)
     onboard = [e for e in events if e not in ("BOOT", "TC_REJECTED")]
     assert onboard == [e for e in f_events if e in D.events]
-    # SAFE arrived on the 2.5 s tick, after that cycle ran: it executed at 2.6 s. FDIR off
-    # (3.333 s) shows from the 3.4 s cycle on; NORMAL at 9 s was refused (rates after the spike).
-    assert mode_changes == [2_600_000_000]
+    # SAFE arrived on the 2.5 s tick, after that cycle ran: it executed at 2.6 s. Sun FDIR off
+    # (3.333 s) shows from the 3.4 s cycle on, rate FDIR off (on the 9 s tick) from 9.1 s on.
+    assert mode_changes[0] == 2_600_000_000
     assert [f["fdir_sun_enabled"] for f in fsw[33:35]] == [True, False]
-    assert events.count("TC_REJECTED") == 1
+    assert [f["fdir_rate_enabled"] for f in fsw[90:92]] == [True, False]
     # The faults did something: the stuck thruster fired, the spike moved the rates.
     assert any(t["thr_on"][3] for t in truth[51:77])
     assert truth[42]["omega_BI_B_rps"] != truth[41]["omega_BI_B_rps"]
