@@ -179,6 +179,16 @@ commands:
     args:
       - {name: block, type: u8, min: 1, max: 2, description: Block 1 or 2.}
 
+  - name: THR_CHECKOUT
+    description: >-
+      Pre-descent RCT checkout: test-fire every thruster not declared failed, one at a time
+      (3 x 20 ms, about 1 s each), holding attitude on the active block; the thruster FDIR
+      declares those without firing confirmation. Completes (ST[01]) with event THR_CHECKOUT.
+    service: 203
+    subtype: 3
+    allowed_modes: [NORMAL]
+    args: []
+
   - name: NAV_UPLOAD_STATE
     description: Upload an orbit-determination state vector to onboard navigation.
     service: 204
@@ -734,3 +744,11 @@ events:
       - {name: spot_e_m, type: f32, unit: m}
       - {name: spot_n_m, type: f32, unit: m}
       - {name: hazard_pct, type: f32, unit: "%"}
+  - id: 28
+    name: THR_CHECKOUT
+    severity: info
+    description: RCT checkout ended (tested thrusters, those of them declared failed, aborted when NORMAL was left or a manoeuvre took over).
+    args:
+      - {name: tested_mask, type: u16}
+      - {name: failed_mask, type: u16}
+      - {name: aborted, type: bool}

@@ -132,6 +132,8 @@ class Simulation:
         self._seq = 0
         self._msg_counters: dict[int, int] = {}
         self._pending: deque[_PendingTc] = deque()
+        self._running: dict[str, ReceivedTc] = {}
+        """Started multi-cycle telecommands awaiting their completion event, by event name."""
         self._executed: deque[tuple[int, int]] = deque(maxlen=DUPLICATE_WINDOW)
         self._executed_set: set[tuple[int, int]] = set()
         self._tm_cache: dict[str, Any] = {}
@@ -283,6 +285,12 @@ class Simulation:
             self._onboard_event(name, args)
 
     def _onboard_event(self, name: str, args: dict[str, Any]) -> None:
+        tc = self._running.pop(name, None)
+        if tc is not None:
+            if args.get("aborted"):
+                self._fail_execution(tc, "EXECUTION_ERROR", f"{name} aborted onboard")
+            else:
+                self._verify(ST1_COMPLETE_OK, tc)
         if name == "MODE_CHANGE":
             args = {"from_mode": args["from_mode"], "to_mode": args["to_mode"],
                     "cause": "AUTONOMOUS" if args.get("autonomous") else "COMMANDED"}
@@ -301,6 +309,10 @@ class Simulation:
         except Exception as exc:  # noqa: BLE001 - a flight-software fault must not stop the vehicle
             log.exception("execution of %s failed", tc.command.name)
             self._fail_execution(tc, "EXECUTION_ERROR", f"flight software error: {exc}")
+            return
+        done_by = self.spacecraft.completed_by_event.get(tc.command.name)
+        if done_by is not None:
+            self._running[done_by] = tc     # completion when the flight software reports it
             return
         self._verify(ST1_COMPLETE_OK, tc)
 

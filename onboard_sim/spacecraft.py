@@ -420,6 +420,11 @@ class Spacecraft:
         """Select the active LLRF (event LLRF_SELECTED)."""
         self.fsw.select_llrf(index)
 
+    def thruster_checkout(self) -> None:
+        """Test-fire every RCT not declared failed (see
+        :meth:`FlightSoftware.thruster_checkout`; event THR_CHECKOUT at the end)."""
+        self.fsw.thruster_checkout()
+
     def arm_descent(self) -> None:
         """Arm the descent (every pre-descent step done)."""
         self.fsw.arm_descent()
@@ -431,11 +436,15 @@ class Spacecraft:
     gnc_commands: frozenset[str] = frozenset({
         "SET_MODE", "SET_FDIR", "DV_CONFIGURE", "DV_START", "DV_ABORT",
         "DV_PROFILE_POINT", "DV_PROFILE_CLEAR", "THR_DECLARE_FAILED",
-        "THR_SELECT_BLOCK", "NAV_LOAD_OD", "SSU_ENABLE", "BRAKING_ROW",
+        "THR_SELECT_BLOCK", "THR_CHECKOUT", "NAV_LOAD_OD", "SSU_ENABLE", "BRAKING_ROW",
         "BRAKING_COMMIT", "ORIENT_BURN_START", "LANDING_TARGET", "TERRAIN_LOAD",
         "LLRF_POWER", "LLRF_CHECKOUT", "LLRF_SELECT", "DESCENT_ARM", "DESCENT_ENTER",
         "NAV_UPLOAD_STATE"})
     """Telecommands :meth:`execute_command` carries out (the flight-software ones)."""
+
+    completed_by_event: dict[str, str] = {"THR_CHECKOUT": "THR_CHECKOUT"}
+    """Telecommands whose execution runs over several cycles: ST[01] completion is reported
+    with this onboard event (failed when the event's ``aborted`` is true)."""
 
     def execute_command(self, name: str, args: dict[str, Any]) -> None:
         """Carry out a flight-software telecommand by its dictionary name, arguments in
@@ -469,6 +478,8 @@ class Spacecraft:
             sc.declare_thruster_failed(args["index"], bool(args["failed"]))
         elif name == "THR_SELECT_BLOCK":
             sc.select_thruster_block(args["block"])
+        elif name == "THR_CHECKOUT":
+            sc.thruster_checkout()
         elif name == "NAV_LOAD_OD":
             sc.load_od_state([args["r_x_m"], args["r_y_m"], args["r_z_m"]],
                              [args["v_x_mps"], args["v_y_mps"], args["v_z_mps"]],

@@ -72,6 +72,7 @@ from .attitude_estimation import AttitudeMekf, MekfConfig
 from .descent import DescentConfig, DescentGnc, DescentOutput, DescentPhase
 from .dv_sequencer import DvCommand, DvSequencer, DvSequencerConfig, DvState, Reference
 from .modes import FDIR_CHECKS, FdirConfig, Mode, ModeManager
+from .thruster_checkout import ThrusterCheckout, ThrusterCheckoutConfig
 from .thruster_fdir import GROUND, ThrusterFdirConfig, ThrusterMonitor
 
 NOMINAL_INERTIA_B_KGM2: tuple[Vec3, Vec3, Vec3] = (
@@ -231,6 +232,7 @@ class FswConfig:
             attitude puts the Sun within this angle of the panel normal (inside the CASS
             Sun-vector cone), deg.
         thruster_fdir: Thruster failure detection from the firing confirmations.
+        thruster_checkout: Pulses of the pre-descent RCT checkout (THR_CHECKOUT).
     """
 
     fdir: FdirConfig = field(default_factory=FdirConfig)
@@ -252,6 +254,7 @@ class FswConfig:
     ssu_rate_limit_dps: float = 1.0
     sun_check_cone_deg: float = 45.0
     thruster_fdir: ThrusterFdirConfig = field(default_factory=ThrusterFdirConfig)
+    thruster_checkout: ThrusterCheckoutConfig = field(default_factory=ThrusterCheckoutConfig)
 
 
 Event = tuple[str, dict]
@@ -308,6 +311,7 @@ class FlightSoftware:
         self.firing_stats = FiringStats()
         self.declared_failed: set[int] = set()
         self.thruster_monitor = ThrusterMonitor(config.thruster_fdir, n_thr)
+        self.thr_checkout = ThrusterCheckout(config.thruster_checkout, int(physics_period_ns))
         self._pending_events: list[Event] = []
         self._mdot = [s.thrust_n / (s.isp_s * G0_MPS2) for s in self.thrusters]
         self._me_mdot = config.main_engine_thrust_n / (config.main_engine_isp_s * G0_MPS2)
@@ -493,6 +497,26 @@ class FlightSoftware:
             if self.thrusters[j].block == 0 and p >= 0:
                 off.add(p)
         return tuple(s.index for s in self.thrusters if s.block == 0 and s.index not in off)
+
+    def thruster_checkout(self) -> None:
+        """Test-fire every RCT not declared failed, one at a time, holding attitude on the
+        active block; the thruster FDIR declares those that do not confirm (NO_FIRING). Event
+        THR_CHECKOUT {tested_mask, failed_mask, aborted} at the end (about 1 s per thruster;
+        see :mod:`onboard_sim.fsw.thruster_checkout`).
+
+        Raises:
+            CommandRejected: 0x0501 outside NORMAL, during a Δv sequence, once the burn-start
+                hold or the descent arm is in place, or while a checkout runs.
+        """
+        desc = self.descent
+        if (self.modes.mode is not Mode.NORMAL or self.sequencer.active or desc.holding
+                or desc.armed or self.thr_checkout.active):
+            raise CommandRejected(FSW_PRECONDITION_NOT_MET, (
+                "the RCT checkout runs in NORMAL mode with no Δv sequence, burn-start hold, "
+                f"descent arm or checkout in progress (now {self.modes.mode.value}, sequencer "
+                f"{self.sequencer.state.value}); run it before ORIENT_BURN_START"))
+        todo = [j for j in range(len(self.thrusters)) if j not in self.declared_failed]
+        self.thr_checkout.start(todo, self.estimator.q_BI)
 
     def upload_nav_state(self, r_BM_I_m: Sequence[float], v_BM_I_mps: Sequence[float]) -> None:
         """Replace the onboard orbit by a ground-determined state valid now."""
@@ -898,6 +922,8 @@ class FlightSoftware:
                                cmd_dv_B[2] if self.dv_source == "IMU" else None)
             elif desc.holding:
                 ref = desc.hold_reference(t_ns, est.q_BI)
+            elif self.thr_checkout.active:
+                ref = self.thr_checkout.hold_reference()
             if ref is None:
                 if self._tracking:
                     self._tracking = False
@@ -937,6 +963,15 @@ class FlightSoftware:
         else:  # RATE_SAFE: no thruster activity at all
             self.att_err_rad = math.nan
             cmd = ThrusterCommand.off(self.n_sub, self.controller.substep_ns, len(self.thrusters))
+        co = self.thr_checkout
+        if co.active:
+            # The test pulse rides on the checkout's hold; anything else that took over ends it.
+            if mode is Mode.NORMAL and not (seq.active or desc.holding):
+                co.step(cmd, self.declared_failed)
+            else:
+                co.abort(self.declared_failed)
+            events.extend(co.events)
+            co.events = []
         if ref is None:
             self._ref_q = None
             self._ref_err_rad = math.nan
