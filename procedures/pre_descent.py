@@ -32,12 +32,12 @@ from groundops.proc._library import call
 
 HEADER = {
     "title": "Pre-descent sequence",
-    "purpose": "Check the vehicle's health, take the OD state about 10 minutes before PDI, "
-               "generate the fuel-optimal braking profile on the ground, uplink the OD state "
-               "(inertial navigation starts), the braking table (CRC-checked), the landing "
-               "target and the terrain model, switch star-sensor updates off, orient to the "
-               "burn-start attitude, power and check out both LLRFs and select a healthy one, "
-               "then, on go, arm the descent and enter Descent mode.",
+    "purpose": "Check the vehicle's health (an RCT checkout test-fires every thruster), take the "
+               "OD state about 10 minutes before PDI, generate the fuel-optimal braking profile on"
+               " the ground, uplink the OD state (inertial navigation starts), the braking table "
+               "(CRC-checked), the landing target and the terrain model, switch star-sensor "
+               "updates off, orient to the burn-start attitude, power and check out both LLRFs and"
+               " select a healthy one, then, on go, arm the descent and enter Descent mode.",
     "preconditions": ["descent orbit (about 12.6 x 100 km), more than 11 minutes before PDI",
                       "NORMAL mode, Sun pointing, star sensor tracking",
                       "Delta-V sequencer idle, no descent armed",
@@ -254,6 +254,19 @@ def main(seed: int | None = None, od_before_pdi_s: float = 600.0,
     verify(greater_than("fuel_kg", min_propellant_kg))
     verify(equals("dvs_state", "IDLE") | equals("dvs_state", "COMPLETE")
            | equals("dvs_state", "ABORTED"))
+    # Before PDI only the active block fires: test-fire every RCT so that a failed-off standby
+    # or inner thruster is declared (thruster FDIR, NO_FIRING) before the plan is built. The
+    # last declaration comes >= 0.6 s before the event, so the 10 Hz GNC packet shows it.
+    untested = int(tm("thr_failed_mask"))
+    checkout = send("THR_CHECKOUT", wait=False)
+    wait_for(event("THR_CHECKOUT", tested_mask=0xFFFF & ~untested, aborted=False), 30.0)
+    fail = checkout.await_complete(5.0).failure()
+    if fail is not None:
+        raise fail
+    verify(equals("gnc_mode", "NORMAL"))
+    found = int(tm("thr_failed_mask")) & ~untested
+    names = ", ".join(str(i) for i in range(16) if found >> i & 1)
+    log(f"RCT checkout: declared failed {names}" if found else "RCT checkout: no new failure")
     if not _rct_health(may_switch=True):
         return {}
     send("PING")                          # the round trip proves the up- and downlink
