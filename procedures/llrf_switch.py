@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from groundops.api import (
     ProcedureError,
     all_of,
@@ -67,10 +69,17 @@ def main(failed_index: int | None = None, valid_timeout_s: float = 60.0,
     wait_for(all_of(equals("llrf_active", other), equals(f"llrf{other}_healthy", True)), 5.0)
 
     step("Verify the new LLRF ranges")
-    if require_valid:
+    # The new unit can only range once the terrain is within its 16 km: its in-flight PSPO
+    # range check having passed (a finite residual) says it already has. A unit that fails
+    # itself early in Braking (built-in test) is switched before any return is expected; the
+    # onboard range check then checks the new unit's first returns.
+    in_range = math.isfinite(float(tm(f"llrf{other}_residual_m")))
+    if require_valid and in_range:
         wait_for(equals("llrf_valid", True), valid_timeout_s)
         log(f"LLRF {other} active and ranging: {float(tm('llrf_range_m')):.0f} m")
     else:
-        log(f"LLRF {other} active (not ranging checked: {tm('llrf_valid')})")
+        why = "not asked" if not require_valid else "the terrain is not yet within range"
+        log(f"LLRF {other} active; valid ranges not awaited ({why}): llrf_valid "
+            f"{tm('llrf_valid')}")
     verify(all_of(equals("llrf_active", other), one_of("gnc_mode", ["NORMAL", "DESCENT"])))
     return {"from": failed, "to": other}
