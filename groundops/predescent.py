@@ -13,7 +13,7 @@ and the ``pdi`` and ``terminal`` scenarios all fly the same list.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import math
@@ -74,6 +74,112 @@ The paper only asks the updates off "during burns or manoeuvres where high attit
 expected"; the slew itself is covered by the onboard rate gate."""
 
 
+OFFMOD_DUTY = 0.94
+"""Mean duty of the off-modulated (attitude-controlling) outer block in the descent, as the
+onboard thrust manager counts it (``onboard_sim.fsw.descent.DescentConfig.offmod_duty``)."""
+
+
+def available_thrust_n(thr_failed_mask: int = 0) -> float:
+    """Largest total descent thrust with these RCTs declared failed, N.
+
+    What the onboard thrust manager can allocate: the main engine, the usable inner-ring
+    RCTs (a declared inner RCT and its matched partner are out, paper "Actuator failure
+    scenarios"), the active outer block off-modulated and the passive block held on; a block
+    with a declared failure is out (the other one takes attitude control, its spare thrust is
+    lost). Axial (+Z) components, from the lander's RCT layout.
+
+    Args:
+        thr_failed_mask: Bit i set: RCT i declared failed (TM ``thr_failed_mask``).
+
+    Returns:
+        Main engine plus axial RCT thrust, N (≈ 804 N nominal, ≈ 717 N with an outer block
+        out, ≈ 760 N with an inner pair out).
+
+    Raises:
+        BrakingError: Bits outside RCT 0..15, or both outer blocks have a declared failure
+            (no block for attitude control: no descent).
+    """
+    from onboard_sim.actuators import lander_rct_layout   # mission data shared with the sim
+
+    specs = lander_rct_layout()
+    mask = int(thr_failed_mask)
+    if mask < 0 or mask >> len(specs):
+        raise BrakingError(f"thr_failed_mask 0x{mask:X} names thrusters outside RCT 0.."
+                           f"{len(specs) - 1}; pass the telemetry's thr_failed_mask")
+    failed = {s.index for s in specs if mask >> s.index & 1}
+    axial = {s.index: s.thrust_n * s.direction_B[2] for s in specs}
+    partner = {s.index: s.partner for s in specs}
+    inner_out = failed | {partner[j] for j in failed if partner[j] >= 0}
+    inner_n = sum(axial[s.index] for s in specs if s.block == 0 and s.index not in inner_out)
+    blocks = {b: [s.index for s in specs if s.block == b] for b in (1, 2)}
+    healthy = [b for b in (1, 2) if not failed & set(blocks[b])]
+    if not healthy:
+        raise BrakingError("both outer RCT blocks have a declared failure: no block is left for "
+                           "attitude control and the descent cannot be flown; no-go")
+    block_n = [sum(axial[j] for j in blocks[b]) for b in healthy]
+    # One healthy block: it is the active (off-modulated) one; two: either is active.
+    outer_n = OFFMOD_DUTY * block_n[0] + sum(block_n[1:])
+    return PLAN_VEHICLE.main_thrust_n + inner_n + outer_n
+
+
+@dataclass(frozen=True)
+class PlanDesign:
+    """What the braking plan is built for: propulsion, Approach entry and PDI placement.
+
+    Attributes:
+        vehicle: Propulsion the braking profile may use.
+        entry: Approach entry conditions the profile ends at.
+        pdi_before_perilune_s: PDI this long before the next perilune, s.
+        thrust_available_n: Largest thrust the vehicle gives with its declared failures, N.
+        thr_failed_mask: The declared RCT failures planned for.
+    """
+
+    vehicle: Vehicle
+    entry: ApproachEntry
+    pdi_before_perilune_s: float
+    thrust_available_n: float
+    thr_failed_mask: int = 0
+
+
+DEGRADED_DESIGNS: tuple[tuple[float, ApproachEntry, float], ...] = (
+    (750.0, ApproachEntry(alt_m=7_000.0, v_h_mps=830.0, v_r_mps=-20.0), 90.0),
+    (710.0, ApproachEntry(alt_m=7_000.0, v_h_mps=780.0, v_r_mps=-20.0), 110.0),
+)
+"""``(least available thrust N, Approach entry, PDI before perilune s)`` of the degraded plans,
+highest thrust first; a plan uses the first row its available thrust reaches. Rows: an inner
+pair out (≈ 760 N) and an outer block out (≈ 717 N). The Approach (D'Souza) asks ≈ 99 % of its
+ceiling at entry in the nominal plan; with less thrust the plan enters the Approach slower and
+places PDI earlier so that the Approach flies within the reduced ceiling (measured figures in
+docs/montecarlo.md, "Single RCT failure")."""
+
+
+def plan_design(thr_failed_mask: int = 0) -> PlanDesign:
+    """The plan's propulsion, Approach entry and PDI lead for the declared RCT failures.
+
+    No failure: :data:`PLAN_VEHICLE`, :data:`PLAN_ENTRY`, :data:`PDI_BEFORE_PERILUNE_S` (the
+    nominal plan, unchanged). With failures the braking profile's upper bound keeps the
+    nominal plan's margin below :func:`available_thrust_n` (≈ 14 N, for attitude torques) and
+    the entry and lead come from :data:`DEGRADED_DESIGNS` (paper, "Risk mitigation": a single
+    RCT failure before the descent is designed for; none during it is reconfigured).
+
+    Raises:
+        BrakingError: Both outer blocks failed, or less thrust than any degraded design.
+    """
+    mask = int(thr_failed_mask)
+    if mask == 0:
+        return PlanDesign(PLAN_VEHICLE, PLAN_ENTRY, PDI_BEFORE_PERILUNE_S, available_thrust_n(0))
+    cap_n = available_thrust_n(mask)
+    top_n = cap_n - (available_thrust_n(0) - PLAN_VEHICLE.t_max_n)
+    vehicle = replace(PLAN_VEHICLE, rct_thrust_n=(top_n - PLAN_VEHICLE.main_thrust_n)
+                      / PLAN_VEHICLE.n_inner_rct)
+    for least_n, entry, lead in DEGRADED_DESIGNS:
+        if cap_n >= least_n:
+            return PlanDesign(vehicle, entry, lead, cap_n, mask)
+    raise BrakingError(f"the declared RCT failures (mask 0x{mask:04X}) leave {cap_n:.0f} N, less "
+                       f"than any degraded plan ({DEGRADED_DESIGNS[-1][0]:.0f} N): only a single "
+                       "RCT failure is designed for; no-go")
+
+
 @dataclass(frozen=True)
 class Wait:
     """What to wait for before sending a command of the plan (onboard time).
@@ -117,6 +223,8 @@ class PreDescentPlan:
     active_llrf: int = 1
     waits: dict[int, Wait] = field(default_factory=dict)
     perilune_obt_ns: int = 0
+    design: PlanDesign | None = None
+    """What the plan was built for (None: built by hand)."""
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready; each command carries its ``wait`` (or null)."""
@@ -126,7 +234,14 @@ class PreDescentPlan:
                 "braking": {"rows": len(self.profile.rows), "crc32": self.profile.crc32,
                             "duration_s": self.profile.duration_s,
                             "downrange_m": self.profile.downrange_m,
-                            "propellant_kg": self.profile.propellant_kg},
+                            "propellant_kg": self.profile.propellant_kg,
+                            "thrust_max_n": max(r.thrust_n for r in self.profile.rows)},
+                "design": None if self.design is None else {
+                    "thr_failed_mask": self.design.thr_failed_mask,
+                    "thrust_available_n": self.design.thrust_available_n,
+                    "thrust_max_n": self.design.vehicle.t_max_n,
+                    "pdi_before_perilune_s": self.design.pdi_before_perilune_s,
+                    "entry": self.design.entry.as_dict()},
                 "commands": [{"name": n, "args": a,
                               "wait": self.waits[i].as_dict() if i in self.waits else None}
                              for i, (n, a) in enumerate(self.commands)]}
@@ -189,9 +304,9 @@ def onboard_terrain_crc32() -> int:
 def build_plan(od: OdState | Mapping[str, Any], *, mass_kg: float,
                target: LandingTarget | None = None, terrain_crc32: int | None = None,
                llrf: int = 1, n_nodes: int = 32,
-               pdi_before_perilune_s: float = PDI_BEFORE_PERILUNE_S,
-               entry: ApproachEntry = PLAN_ENTRY, vehicle: Vehicle = PLAN_VEHICLE,
-               gravity: str = GRGM_NAME) -> PreDescentPlan:
+               pdi_before_perilune_s: float | None = None,
+               entry: ApproachEntry | None = None, vehicle: Vehicle | None = None,
+               gravity: str = GRGM_NAME, thr_failed_mask: int = 0) -> PreDescentPlan:
     """The pre-descent telecommands from an OD state.
 
     Args:
@@ -201,14 +316,25 @@ def build_plan(od: OdState | Mapping[str, Any], *, mass_kg: float,
         terrain_crc32: CRC-32 of the onboard terrain model; default the simulation's.
         llrf: LLRF to make active (1 or 2).
         n_nodes: Rows of the braking table.
-        pdi_before_perilune_s: PDI this long before the next perilune, s.
-        entry: Approach entry conditions the braking profile ends at.
-        vehicle: Propulsion the braking profile may use.
+        pdi_before_perilune_s: PDI this long before the next perilune, s; None: the
+            :func:`plan_design` lead for ``thr_failed_mask``.
+        entry: Approach entry conditions the braking profile ends at; None: the design's.
+        vehicle: Propulsion the braking profile may use; None: the design's.
         gravity: Field the OD state is coasted in to PDI (planner names).
+        thr_failed_mask: RCTs declared failed (TM ``thr_failed_mask``); the plan is built for
+            the thrust they leave (:func:`plan_design`). 0: the nominal plan.
 
     Returns:
         The plan with ``commands`` in flight order.
+
+    Raises:
+        BrakingError: No feasible profile, or failures no degraded plan covers.
     """
+    design = plan_design(thr_failed_mask)
+    if pdi_before_perilune_s is None:
+        pdi_before_perilune_s = design.pdi_before_perilune_s
+    entry = design.entry if entry is None else entry
+    vehicle = design.vehicle if vehicle is None else vehicle
     od = od if isinstance(od, OdState) else OdState.from_dict(od)
     target, terrain_crc32 = _site_and_terrain(target, terrain_crc32)
     if llrf not in (1, 2):
@@ -250,4 +376,4 @@ def build_plan(od: OdState | Mapping[str, Any], *, mass_kg: float,
     cmds.append(("DESCENT_ARM", {}))
     cmds.append(("DESCENT_ENTER", {}))
     return PreDescentPlan(od, pdi.t_ns, profile, target, terrain_crc32, cmds, llrf, waits,
-                          t_peri_ns)
+                          t_peri_ns, design)

@@ -154,7 +154,9 @@ def fly_predescent(sc: Spacecraft) -> dict[str, Any]:
     if od_seed is not None:
         od_r, od_v, _, _ = od_error_ric(od_r, od_v, np.random.default_rng(od_seed))
     od = OdState(sc.epoch_ns + sc.time_ns, tuple(od_r), tuple(od_v))
-    plan = build_plan(od, mass_kg=tr["mass_kg"])
+    # The ground plans for the RCT failures the vehicle has declared (its telemetry).
+    plan = build_plan(od, mass_kg=tr["mass_kg"],
+                      thr_failed_mask=int(sc.telemetry()["thr_failed_mask"]))
     for i, (name, args) in enumerate(plan.commands):
         wait = plan.waits.get(i)
         if wait is not None:
@@ -188,6 +190,8 @@ def fly_predescent(sc: Spacecraft) -> dict[str, Any]:
     info = {"pdi_obt_ns": plan.pdi_obt_ns, "perilune_obt_ns": plan.perilune_obt_ns,
             "braking_rows": len(plan.profile.rows), "braking_crc32": plan.profile.crc32,
             "braking_duration_s": plan.profile.duration_s, "od": od.as_dict(),
+            "thr_failed_mask": plan.design.thr_failed_mask if plan.design else 0,
+            "braking_thrust_max_n": max(r.thrust_n for r in plan.profile.rows),
             "commands": len(plan.commands), "events": log}
     sc.init.extras["prepared"] = info
     return info

@@ -29,7 +29,9 @@ Paper ("Descent GNC", "Braking, Approach and Turn phases", "Terminal Descent pha
   FSW cycle per pulse, sigma-delta on the thrust the RCTs cannot give) and the RCTs modulated
   for the sink rate; rotation about Z to the landing azimuth (+X_B, the solar panel, towards
   the Sun's azimuth); main engine cut-off at ``me_cutoff_m``; below it the RCTs alone (all on
-  when the weight exceeds their thrust, as in the paper).
+  when the weight exceeds their thrust, as in the paper). With a declared RCT failure that
+  removes thrust the cut-off is at ``me_cutoff_degraded_m``: the RCTs left fall further short
+  of the weight and would sink the vehicle to the touchdown bound over the nominal drop.
 * ``FREE_FALL``: all thrusters off from ``rct_cutoff_m``.
 * ``LANDED``: touchdown detected from the persistence of the IMU's specific force (free fall
   reads ≈ 0, standing on the surface ≈ 1.62 m/s²) together with steady SLRF ranges, or, before
@@ -229,6 +231,11 @@ class DescentConfig:
         vertical_sink_mps: (at vertical start, at the main-engine cut-off) sink reference,
             m/s, linear in clearance.
         me_cutoff_m: Main-engine cut-off clearance, m.
+        me_cutoff_degraded_m: ... with a declared RCT failure that removes thrust, m (0.6 m:
+            the engine throat ≈ 1.35 m and its exit ≈ 1.1 m above the ground, above the
+            paper's ≈ 0.5 m erosion limit though below its conservative 2 m; an outer block
+            out leaves the RCTs ≈ 110 N short of a ≈ 225 kg vehicle's weight, ≈ 0.5 m/s², which
+            over the nominal 1.15 m drop to the RCT cut-off ended at 1.0-1.1 m/s).
         rct_cutoff_m: RCT cut-off clearance, m (free fall below).
         sink_gain: Sink-rate loop gain, 1/s.
         lat_vel_gain: Lateral velocity loop gain, 1/s (0.4, was 0.6: the attitude reverses a
@@ -312,6 +319,7 @@ class DescentConfig:
     vertical_start_m: float = 10.0
     vertical_sink_mps: tuple[float, float] = (0.8, 0.25)
     me_cutoff_m: float = 1.3
+    me_cutoff_degraded_m: float = 0.6
     rct_cutoff_m: float = 0.15
     sink_gain: float = 1.2
     lat_vel_gain: float = 0.4
@@ -597,6 +605,7 @@ class DescentGnc:
         a_n, o_n, p_n = self.thrust.capacities(inner, blk[1], blk[2])
         self.thrust_range_n = (config.me_thrust_n, config.me_thrust_n + a_n + o_n + p_n)
         """(min, max) total thrust with the main engine on, N (nominal layout)."""
+        self._rct_nominal_n = a_n + o_n + p_n
         self.table = BrakingTable(self.thrust_range_n)
         self.llrf = LlrfManager(config.llrf)
         self.target: LandingTarget | None = None
@@ -1439,14 +1448,20 @@ class DescentGnc:
         clips and the trajectory it predicts is not flown. With every thruster healthy the
         ceiling stays the nominal one (the configuration is not touched).
         """
+        if not self._rct_degraded(inner_pairs, active, passive):
+            return
         cap_n = self.config.me_thrust_n + self.thrust.rct_range_n(
             [j for p in inner_pairs for j in p], active, passive)
-        if cap_n >= self.thrust_range_n[1] - 1e-6:
-            return
         top = cap_n - self.config.approach_thrust_margin_n
         if top != self.guidance.config.thrust_max_n:
             self.guidance.config = dataclasses.replace(
                 self.guidance.config, thrust_max_n=max(self.guidance.config.thrust_min_n, top))
+
+    def _rct_degraded(self, inner_pairs: Sequence[tuple[int, int]], active: Sequence[int],
+                      passive: Sequence[int]) -> bool:
+        """True when declared RCT failures leave less axial RCT thrust than the layout's."""
+        cap = self.thrust.rct_range_n([j for p in inner_pairs for j in p], active, passive)
+        return cap < self._rct_nominal_n - 1e-6
 
     def _enter_turn(self, t_ns: int) -> None:
         nav, moon = self.nav, self.moon
@@ -1520,6 +1535,8 @@ class DescentGnc:
         now = t_ns * 1e-9
         kf = self.kf
         p_T, v_T = self.nav_T(now)
+        me_cutoff_m = (cfg.me_cutoff_degraded_m
+                       if self._rct_degraded(inner_pairs, active, passive) else cfg.me_cutoff_m)
         up_I = self._from_T((0.0, 0.0, 1.0), now)
         h = kf.h
         vz = kf.v
@@ -1553,7 +1570,7 @@ class DescentGnc:
             v_ref = -max(cfg.sink_min_mps, min(cfg.sink_max_mps, h / cfg.sink_tau_s))
         else:
             v0, v1 = cfg.vertical_sink_mps
-            f = max(0.0, min(1.0, (h - cfg.me_cutoff_m) / (cfg.vertical_start_m - cfg.me_cutoff_m)))
+            f = max(0.0, min(1.0, (h - me_cutoff_m) / (cfg.vertical_start_m - me_cutoff_m)))
             v_ref = -(v1 + f * (v0 - v1))
         # --- lateral reference (Turn-frame horizontal)
         v_h = (v_T[0], v_T[1])
@@ -1576,7 +1593,7 @@ class DescentGnc:
             # vertical segment: hold the aim point gently (the SSI's margin is 1.5 m)
             vmax = cfg.vertical_lat_speed_max_mps
         ax, ay = self._lateral_accel(p_T, v_T, target, vmax)
-        if self.phase is DescentPhase.VERTICAL and h < cfg.me_cutoff_m:
+        if self.phase is DescentPhase.VERTICAL and h < me_cutoff_m:
             ax = ay = 0.0
         z_T = unit((ax, ay, G_MOON_MPS2))
         z_I = self._from_T(z_T, now)
@@ -1602,7 +1619,7 @@ class DescentGnc:
             if self._check_touchdown(t_ns, q_est, w_est, powered=True):
                 return DescentOutput(Reference(q_est), all_off=True)
         self._store_air(v_T, w_est, t_ns)
-        allow_me = not (self.phase is DescentPhase.VERTICAL and h <= cfg.me_cutoff_m)
+        allow_me = not (self.phase is DescentPhase.VERTICAL and h <= me_cutoff_m)
         return self._rct_out(q, thrust, inner_pairs, active, passive, allow_me)
 
     def _lateral_accel(self, p_T: Vec3, v_T: Vec3, target: tuple[float, float] | None,
