@@ -646,7 +646,8 @@ def create_app(config: ServerConfig) -> FastAPI:
                         _u: User = reader) -> dict[str, Any]:
         """The pre-descent telecommands (OD load, braking profile, target, terrain, LLRF
         checkout, arm, enter) from an OD state; ``options``: ``mass_kg`` (default: the vehicle's),
-        ``llrf`` (1 or 2)."""
+        ``llrf`` (1 or 2), ``thr_failed_mask`` (default: the latest telemetry's declared RCT
+        failures; the plan is built for the thrust they leave)."""
         import numpy as np
 
         from .braking import BrakingError
@@ -663,10 +664,13 @@ def create_app(config: ServerConfig) -> FastAPI:
             options = dict(body.options)
             mass = float(options.pop("mass_kg", truth["mass_kg"] if truth else 0.0))
             llrf = int(options.pop("llrf", 1))
+            declared = g.store.values.get("thr_failed_mask")
+            mask = int(options.pop("thr_failed_mask", (declared.value if declared is not None
+                                                       else None) or 0))
             if options:
                 raise PlannerError(f"unknown option(s) {', '.join(sorted(options))}; "
-                                   "use mass_kg, llrf")
-            result = build_plan(od, mass_kg=mass, llrf=llrf)
+                                   "use mass_kg, llrf, thr_failed_mask")
+            result = build_plan(od, mass_kg=mass, llrf=llrf, thr_failed_mask=mask)
         except (PlannerError, BrakingError, ValueError) as exc:
             raise HTTPException(422, str(exc)) from exc
         return result.as_dict()

@@ -106,6 +106,19 @@ def _rct_health(may_switch: bool) -> bool:
     return True
 
 
+def _degraded_lead_s(mask: int) -> float:
+    """How much earlier the ground's plan for the declared RCT failures ``mask`` places PDI
+    than the nominal plan, s (less thrust brakes over more ground); 0 with no failure, or when
+    no plan covers them (the health checks then say no-go)."""
+    from groundops.braking import BrakingError
+    from groundops.predescent import PDI_BEFORE_PERILUNE_S, plan_design
+
+    try:
+        return plan_design(mask).pdi_before_perilune_s - PDI_BEFORE_PERILUNE_S
+    except BrakingError:
+        return 0.0
+
+
 def pdi_lead_for_range(od: Any, mass_kg: float, range_to_site_m: float) -> float:
     """PDI lead before the next perilune that puts PDI at a ground range from the landing site.
 
@@ -232,7 +245,8 @@ def main(seed: int = 0, od_before_pdi_s: float = 600.0,
     mass = float(tm("mass_est_kg"))
     od0 = od_state(seed)
     lead = (PDI_BEFORE_PERILUNE_S if pdi_range_to_site_km is None
-            else pdi_lead_for_range(od0, mass, pdi_range_to_site_km * 1e3))
+            else pdi_lead_for_range(od0, mass, pdi_range_to_site_km * 1e3)) \
+        + _degraded_lead_s(int(tm("thr_failed_mask")))
     _, t_peri_ns = pdi_state(od0, mass_kg=mass, pdi_before_perilune_s=lead)
     pdi_est_s = t_peri_ns / 1e9 - lead
     log(f"PDI expected {lead:.0f} s before the perilune, in {pdi_est_s - onboard_time_s():.0f} s")
@@ -262,9 +276,20 @@ def main(seed: int = 0, od_before_pdi_s: float = 600.0,
     step("Take the OD state and generate the braking profile")
     od = od_state(seed)
     mass = float(tm("mass_est_kg"))
-    if pdi_range_to_site_km is not None:
-        lead = pdi_lead_for_range(od, mass, pdi_range_to_site_km * 1e3)
-    plan = build_plan(od, mass_kg=mass, pdi_before_perilune_s=lead)
+    # The plan is built for the thrust the declared RCT failures leave (paper, "Risk
+    # mitigation": a single RCT failure before the descent is designed for).
+    planned_mask = int(tm("thr_failed_mask"))
+    lead = (PDI_BEFORE_PERILUNE_S if pdi_range_to_site_km is None
+            else pdi_lead_for_range(od, mass, pdi_range_to_site_km * 1e3)) \
+        + _degraded_lead_s(planned_mask)
+    plan = build_plan(od, mass_kg=mass, pdi_before_perilune_s=lead,
+                      thr_failed_mask=planned_mask)
+    if planned_mask:
+        branch("rct_degraded_plan")
+        log(f"degraded plan for RCT mask 0x{planned_mask:04X}: "
+            f"{plan.design.thrust_available_n:.0f} N available, braking up to "
+            f"{plan.design.vehicle.t_max_n:.0f} N, Approach entry "
+            f"{plan.design.entry.v_h_mps:.0f} m/s")
     prof = plan.profile
     pdi_s = plan.pdi_obt_ns / 1e9
     log(f"braking profile: {len(prof.rows)} rows, CRC-32 0x{prof.crc32:08X}, "
@@ -339,6 +364,11 @@ def main(seed: int = 0, od_before_pdi_s: float = 600.0,
 
     step("Go / no-go for descent arm")
     if not _rct_health(may_switch=False):    # a failure declared during the uplink
+        return {}
+    if int(tm("thr_failed_mask")) != planned_mask:
+        branch("rct_failure_after_plan")
+        log("an RCT failure was declared after the braking plan: the plan asks more thrust "
+            "than is left; no-go, plan again for the next perilune")
         return {}
     if prompt(f"All pre-descent steps verified, LLRF {llrf} active, PDI in "
               f"{pdi_s - onboard_time_s():.0f} s. Go to arm the descent (star-sensor updates "

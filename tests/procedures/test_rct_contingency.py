@@ -56,3 +56,27 @@ def test_landing_with_an_inner_rct_failed_in_braking_takes_the_rct_failure_branc
     assert td["v_vertical_mps"] < 1.0 and td["v_lateral_mps"] < 0.5 and td["stable"], td
     labels = [s["label"] for s in run.steps]
     assert "Monitor Braking" in labels
+
+
+def _outer_failed_before(reh: LockstepRehearsal) -> None:
+    """RCT 0 failed off (truth) and declared by the ground before the pre-descent starts."""
+    reh.sim.spacecraft.inject_fault("thruster_failed_off", index=0)
+    reh.sim.spacecraft.declare_thruster_failed(0, True)
+    reh.advance(1.0)
+
+
+def test_pre_descent_uplinks_the_degraded_plan_for_an_rct_declared_failed(procedure) -> None:
+    """With RCT 0 declared failed before the sequence the procedure plans for the 717 N left:
+    branch rct_degraded_plan, every uplinked braking row at most 703.4 N (nominal plan up to
+    790 N), and Descent mode entered on block 2."""
+    from groundops.predescent import available_thrust_n
+
+    run = procedure("pre_descent", params={"seed": 0}, setup=_outer_failed_before)
+    assert run.state == "completed", run.error
+    assert "rct_degraded_plan" in run.branches and "rct_autonomous_switch" in run.branches
+    reh = run.rehearsal
+    rows = [c["args"] for c in reh.ground.commander.history(500) if c["name"] == "BRAKING_ROW"]
+    assert rows and max(r["thrust_n"] for r in rows) <= available_thrust_n(1) - 14.1
+    assert max(r["thrust_n"] for r in rows) > 700.0     # the reduced range is used, not 636 N
+    vals = reh.ground.store.values
+    assert vals["gnc_mode"].value == "DESCENT" and vals["thr_active_block"].value == 2
