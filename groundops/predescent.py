@@ -150,7 +150,7 @@ highest thrust first; a plan uses the first row its available thrust reaches. Ro
 pair out (≈ 760 N) and an outer block out (≈ 717 N). The Approach (D'Souza) asks ≈ 99 % of its
 ceiling at entry in the nominal plan; with less thrust the plan enters the Approach slower and
 places PDI earlier so that the Approach flies within the reduced ceiling (measured figures in
-docs/montecarlo.md, "Single RCT failure")."""
+docs/descent_interfaces.md, "Single RCT failure before the descent")."""
 
 
 def plan_design(thr_failed_mask: int = 0) -> PlanDesign:
