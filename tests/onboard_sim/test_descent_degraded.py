@@ -9,10 +9,10 @@ enters the Approach slower and places PDI earlier, and the onboard cuts the main
 pre-descent start, the braking plan solved once).
 
 Measured (scenario seed 0, perfect OD, RCT 0 failed off and declared at the pre-descent
-start; /tmp sweep of the branch): Braking 627 s, Approach 488 s (its D'Souza command at most
-677 N under the 707.5 N ceiling, never saturated), touchdown 0.75 m/s vertical, 0.06 m/s
-lateral, 0.12 deg/s, 105 m from the target, 3.9 kg of propellant left (nominal: 534 s, 501 s,
-0.57 m/s, 0.04 m/s, 50 m, 6.6 kg).
+start; every index in docs/descent_interfaces.md): Braking 627 s, Approach 488 s (its D'Souza
+command at most 677 N under the 707.5 N ceiling, never saturated), touchdown 0.75 m/s
+vertical, 0.06 m/s lateral, 0.12 deg/s, 105 m from the target, 3.9 kg of propellant left
+(nominal: 534 s, 501 s, 0.57 m/s, 0.04 m/s, 50 m, 6.6 kg).
 """
 
 from __future__ import annotations
