@@ -13,7 +13,7 @@ HEADER = {
                "campaign of the landing runs.",
     "preconditions": ["descent orbit (about 12.6 x 100 km), more than 11 minutes before PDI",
                       "NORMAL mode, Sun pointing", "propellant for the whole descent"],
-    "status": "draft",
+    "status": "approved",
     "scenario": "pre-descent",
 }
 
