@@ -56,7 +56,7 @@ def test_tc_round_trip_every_command(d):
                "DV_PROFILE_POINT": {"index": 3, "t_s": 12.5, "q_w": 0.5, "q_x": -0.5,
                                     "q_y": 0.5, "q_z": -0.5},
                "THR_DECLARE_FAILED": {"index": 5, "failed": True},
-               "THR_SELECT_BLOCK": {"block": 2},
+               "THR_SELECT_BLOCK": {"block": 2}, "THR_CHECKOUT": {},
                "NAV_UPLOAD_STATE": {"r_x_m": 1837400.0, "r_y_m": -1.5, "r_z_m": 0.125,
                                     "v_x_mps": 0.0, "v_y_mps": 1633.5, "v_z_mps": -0.25},
                "NAV_LOAD_OD": {"r_x_m": 1.75e6, "r_y_m": 0.0, "r_z_m": 0.5, "v_x_mps": 0.0,
