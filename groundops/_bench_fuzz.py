@@ -449,6 +449,13 @@ class TcTarget:
         self._window: deque[tuple[int, int]] = deque(maxlen=DUPLICATE_WINDOW)
         self._window_set: set[tuple[int, int]] = set()
         self.pending: list[tuple[int, int]] = []
+        # Telecommands that run over several cycles (THR_CHECKOUT) complete with their onboard
+        # event, later than the cycle they start in: (service, subtype), and the accepted ones
+        # whose completion is still due.
+        multi = sim_completed_by_event()
+        self._deferred_kinds = {(c.service, c.subtype)
+                                for name, c in self.dictionary.commands.items() if name in multi}
+        self._deferred: set[tuple[int, int]] = set()
         self.history: deque[bytes] = deque(maxlen=64)
         self.outcomes: Counter[str] = Counter()
         self.code_name = {c.code: c.name for c in self.dictionary.failure_codes.values()}
@@ -502,6 +509,8 @@ class TcTarget:
             self._window.append(head)     # type: ignore[arg-type]
             self._window_set.add(head)    # type: ignore[arg-type]
             self.pending.append(head)     # type: ignore[arg-type]
+            if (raw[7], raw[8]) in self._deferred_kinds:
+                self._deferred.add(head)  # type: ignore[arg-type]
             self.history.append(raw)
             self.outcomes["accepted"] += 1
             return "accepted"
@@ -558,12 +567,25 @@ class TcTarget:
         started = Counter((r.tc_apid, r.tc_seq_count) for r in reports if r.stage == "started")
         done = Counter((r.tc_apid, r.tc_seq_count) for r in reports if r.stage == "completed")
         want, self.pending = Counter(self.pending), []
-        if started != want or done != want:
+        # A multi-cycle TC completes in a later cycle (or in this one when refused): its
+        # completion may be missing now and may arrive after its start cycle, never twice.
+        late = Counter({h: n for h, n in done.items() if h not in want and h in self._deferred})
+        done -= late
+        still_due = Counter({h: n for h, n in (want - done).items() if h in self._deferred})
+        self._deferred -= set(late) | {h for h in want if h in done}
+        if started != want or done != want - still_due:
             raise PropertyViolation(f"executed {sorted(started - want)} that were not accepted, "
                                     f"did not execute {sorted(want - started)} that were, "
                                     f"completed {sorted(done - want)} / not "
-                                    f"{sorted(want - done)}")
+                                    f"{sorted(want - still_due - done)}")
         return sum(want.values())
+
+
+def sim_completed_by_event() -> set[str]:
+    """Names of the telecommands whose ST[01] completion comes with an onboard event."""
+    from onboard_sim.spacecraft import Spacecraft
+
+    return set(Spacecraft.completed_by_event)
 
 
 # =============================================================================================
