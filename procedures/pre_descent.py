@@ -94,12 +94,15 @@ def _rct_health(may_switch: bool) -> bool:
         branch("rct_commanded_switch")
         call("rct_block_switch", index=bad[active][0], declare=False, hold_s=30.0)
         active = int(tm("thr_active_block"))
-    else:
-        branch("rct_autonomous_switch")
+    if bad[3 - active]:
+        # The failed block is out of attitude control: switched away from (FDIR or ground) or
+        # the standby block all along; the plan then flies without its spare thrust.
+        branch(f"rct_block{3 - active}_out")
     verify(not_(any_of(*(bits_set("thr_failed_mask", 1 << i)
                          for i in BLOCK_THRUSTERS[active]))))
     inner = [i for i in range(8, 16) if mask >> i & 1]
     if inner:
+        branch("rct_inner_pair_out")
         log(f"inner-ring RCT {', '.join(map(str, inner))} and the opposite partner(s) are out of "
             "the descent's thrust")
     log(f"block {active} holds attitude without the failed thruster(s)")

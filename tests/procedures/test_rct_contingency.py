@@ -73,7 +73,7 @@ def test_pre_descent_uplinks_the_degraded_plan_for_an_rct_declared_failed(proced
 
     run = procedure("pre_descent", params={"seed": 0}, setup=_outer_failed_before)
     assert run.state == "completed", run.error
-    assert "rct_degraded_plan" in run.branches and "rct_autonomous_switch" in run.branches
+    assert "rct_degraded_plan" in run.branches and "rct_block1_out" in run.branches
     reh = run.rehearsal
     rows = [c["args"] for c in reh.ground.commander.history(500) if c["name"] == "BRAKING_ROW"]
     assert rows and max(r["thrust_n"] for r in rows) <= available_thrust_n(1) - 14.1
