@@ -72,7 +72,8 @@ def _rct_health(may_switch: bool) -> bool:
     is switched by ``rct_block_switch`` if the other block is healthy now and ``may_switch``.
 
     Returns:
-        False (no-go) when both outer blocks have a declared failure.
+        False (no-go) when both outer blocks have a declared failure, or when no degraded
+        braking plan covers the thrust the declared failures leave.
     """
     mask = int(tm("thr_failed_mask"))
     if not mask:
@@ -106,6 +107,15 @@ def _rct_health(may_switch: bool) -> bool:
         log(f"inner-ring RCT {', '.join(map(str, inner))} and the opposite partner(s) are out of "
             "the descent's thrust")
     log(f"block {active} holds attitude without the failed thruster(s)")
+    from groundops.braking import BrakingError
+    from groundops.predescent import plan_design
+
+    try:
+        plan_design(mask)
+    except BrakingError as exc:         # e.g. an outer and an inner RCT: no degraded plan
+        branch("rct_no_plan")
+        log(f"{exc}: no-go")
+        return False
     return True
 
 
@@ -279,10 +289,10 @@ def main(seed: int | None = None, od_before_pdi_s: float = 600.0,
     # The FDIR may declare an active-block RCT between the mask read above and the checkout's
     # start (the 10 Hz packet lags): the checkout then skips it, so its tested mask is not
     # asserted here; the onboard sequencer tests every RCT not declared at its start.
-    wait_for(event("THR_CHECKOUT", aborted=False), 30.0)
+    wait_for(event("THR_CHECKOUT"), 30.0)
     fail = checkout.await_complete(5.0).failure()
     if fail is not None:
-        raise fail
+        raise fail          # an aborted checkout fails its command (SAFE, a Delta-V sequence)
     verify(equals("gnc_mode", "NORMAL"))
     found = int(tm("thr_failed_mask")) & ~untested
     names = ", ".join(str(i) for i in range(16) if found >> i & 1)

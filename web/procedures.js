@@ -73,6 +73,7 @@ export const proceduresView = {
     try {
       const p = await api('GET', `/api/procedures/${encodeURIComponent(name)}`);
       this.selected = p;
+      this.sourceFetch = null;   // a called file's source still in flight belongs to the old one
       for (const li of document.querySelectorAll('#proc-list li')) li.classList.toggle('selected', li.dataset.proc === name);
       $('#proc-title').textContent = p.title || p.name;
       $('#proc-status').textContent = `${p.name} · ${p.status || '?'}${p.scenario ? ` · scenario ${p.scenario}` : ''}`;
@@ -302,9 +303,12 @@ export const proceduresView = {
     if (this.sourceFetch === key) return false;
     this.sourceFetch = key;
     api('GET', `/api/runs/${encodeURIComponent(r.id)}/source?file=${encodeURIComponent(file)}`)
-      .then((x) => { if (this.sourceFetch === key) { this.renderSource(file, x.source || ''); this.scheduleRender(); } })
-      .catch(() => {})
-      .finally(() => { if (this.sourceFetch === key) this.sourceFetch = null; });
+      .then((x) => {
+        if (this.sourceFetch !== key) return;   // another run or procedure was selected since
+        this.sourceFetch = null;
+        this.renderSource(file, x.source || '');
+        this.scheduleRender();
+      }, () => {});   // a failed fetch keeps its key, so it is not asked again every snapshot
     return false;
   },
 

@@ -123,7 +123,9 @@ class ThrusterCheckout:
                 return
             self._current = self._queue.pop(0)
             self._k = 0
-        if self._k < cfg.pulse_cycles:
+        # A thruster declared failed during its own pulses (the FDIR, or the ground) is not
+        # opened again.
+        if self._k < cfg.pulse_cycles and self._current not in declared:
             add_pulse(cmd, self._current, self.pulse_steps)
             self._tested |= 1 << self._current
         self._k += 1
