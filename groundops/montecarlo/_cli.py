@@ -34,6 +34,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--report", action="store_true",
                    help="summarise the finished runs of the campaign in --out (running or "
                         "interrupted) into OUT/interim; runs nothing")
+    p.add_argument("--verify", type=int, nargs="+", default=None, metavar="K",
+                   help="fly runs K of the campaign in --out again with this code and compare "
+                        "each with its row (exit 1 if any differs); runs nothing else")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_montecarlo)
 
@@ -49,9 +52,16 @@ def _campaign(args: argparse.Namespace) -> Campaign:
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     """Run a campaign, or one run of it (``--only``)."""
-    from ._execute import report_campaign, rerun, run_campaign
+    from ._execute import report_campaign, rerun, run_campaign, verify_runs
 
     try:
+        if args.verify is not None:
+            res = verify_runs(args.out, args.verify)
+            for r in res:
+                print(f"run {r['index']}: " + ("identical" if r["identical"] else
+                      "DIFFERS in " + ", ".join(r["differences"])))
+            print(json.dumps(res, indent=2))
+            return 0 if all(r["identical"] for r in res) else 1
         if args.report:
             s = report_campaign(args.out)
             brief = _brief(s)

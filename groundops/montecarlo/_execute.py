@@ -150,6 +150,47 @@ def report_campaign(out: Path, into: Path | None = None) -> dict[str, Any]:
     return summary
 
 
+def verify_runs(out: Path, indices: list[int]) -> list[dict[str, Any]]:
+    """Fly runs of the campaign kept in ``out`` again with this checkout's code, exactly as the
+    campaign flew them (no telemetry), and compare each result with its row.
+
+    This is how a kept campaign stays evidence for the code it describes: a change of the flight
+    software, the truth models or the dispersions that moves any run shows as a differing row.
+
+    Args:
+        out: A campaign's output folder (``campaign.json`` and ``runs.jsonl``).
+        indices: Run indices to fly again; each must have a row.
+
+    Returns:
+        One entry per index: ``index``, ``identical`` (every key equal, floats to the last
+        bit) and ``differences`` (key -> [kept, now]).
+
+    Raises:
+        CampaignError: ``out`` holds no campaign, or an index has no row.
+    """
+    meta_path = out / "campaign.json"
+    if not meta_path.exists():
+        raise CampaignError(f"{out} holds no campaign (no campaign.json); give the --out "
+                            "folder of a campaign")
+    meta = json.loads(meta_path.read_text())
+    cdict = Campaign.from_mapping(meta["campaign"]).as_dict()
+    seed = int(meta["seed"])
+    done = _done_indices(out / "runs.jsonl")
+    missing = [k for k in indices if k not in done]
+    if missing:
+        raise CampaignError(f"{out} has no row for run(s) {missing}; verify runs it finished "
+                            f"(0..{max(done) if done else -1}, {len(done)} rows)")
+    results = []
+    for k in indices:
+        # Through JSON, as the row was written, so floats compare to the last bit.
+        now = json.loads(json.dumps(run_one(cdict, seed, k)))
+        kept = done[k]
+        diff = {key: [kept.get(key), now.get(key)] for key in sorted(set(kept) | set(now))
+                if kept.get(key) != now.get(key)}
+        results.append({"index": k, "identical": not diff, "differences": diff})
+    return results
+
+
 def _execute(cdict: dict[str, Any], seed: int, todo: list[int], workers: int | None,
              dask_address: str | None) -> Iterator[dict[str, Any]]:
     if not todo:
@@ -333,4 +374,5 @@ def k_table() -> dict[str, float]:
     return {f"{100 * p:.2f}%": mahalanobis_k(p) for p in LEVELS}
 
 
-__all__ = ["fly_only", "k_table", "rerun", "run_campaign", "summarise", "write_outputs"]
+__all__ = ["fly_only", "k_table", "rerun", "run_campaign", "summarise", "verify_runs",
+           "write_outputs"]

@@ -14,6 +14,7 @@ from ._execute import report_campaign as report_campaign
 from ._execute import rerun as rerun
 from ._execute import run_campaign as run_campaign
 from ._execute import summarise as summarise
+from ._execute import verify_runs as verify_runs
 from ._stats import LEVELS as LEVELS
 from ._stats import Ellipse as Ellipse
 from ._stats import binomial_check as binomial_check
@@ -23,4 +24,4 @@ from .errors import CampaignError as CampaignError
 
 __all__ = ["LEVELS", "Campaign", "CampaignError", "Criteria", "Dispersions", "Ellipse",
            "binomial_check", "ellipses", "fly_only", "k_table", "mahalanobis_k", "report_campaign",
-           "rerun", "run_campaign", "run_one", "summarise"]
+           "rerun", "run_campaign", "run_one", "summarise", "verify_runs"]

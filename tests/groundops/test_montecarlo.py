@@ -23,6 +23,7 @@ from groundops.montecarlo.api import (
     rerun,
     run_campaign,
     summarise,
+    verify_runs,
 )
 
 pytestmark = pytest.mark.timeout(900)
@@ -186,3 +187,25 @@ def test_each_run_gets_its_own_sensor_realisation_drawn_from_the_filter_covarian
     redraw_sensors(a, np.random.SeedSequence([7, 3]))
     assert sc.fsw.estimator.q_BI == a.fsw.estimator.q_BI
     assert sc.vehicle.imu.rng.standard_normal() == a.vehicle.imu.rng.standard_normal()
+
+
+def test_verify_flies_kept_rows_again_and_names_what_moved(tmp_path: Path) -> None:
+    """``--verify K`` re-flies rows of a kept campaign with this code: identical rows pass; a row
+    whose kept result no longer matches is reported with the key that moved and exit 1; an index
+    the campaign never finished is refused with the range it has."""
+    out = tmp_path / "c"
+    run_campaign(SHORT, runs=2, seed=5, out=out, workers=1, progress=False)
+    res = verify_runs(out, [1, 0])
+    assert [(r["index"], r["identical"], r["differences"]) for r in res] == [
+        (1, True, {}), (0, True, {})]
+    rows = _rows(out)
+    moved = dict(rows[1], prop_end_kg=rows[1]["prop_end_kg"] + 1e-9)  # a last-digits change counts
+    (out / "runs.jsonl").write_text(json.dumps(rows[0]) + "\n" + json.dumps(moved) + "\n")
+    proc = subprocess.run([sys.executable, "-m", "groundops", "montecarlo", "--out", str(out),
+                           "--verify", "0", "1"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    assert "run 0: identical" in proc.stdout and "run 1: DIFFERS in prop_end_kg" in proc.stdout
+    with pytest.raises(CampaignError, match=r"no row for run\(s\) \[7\]"):
+        verify_runs(out, [7])
+    with pytest.raises(CampaignError, match="no campaign"):
+        verify_runs(tmp_path / "nothing", [0])

@@ -1,0 +1,64 @@
+"""The kept 5000-run descent campaign (``docs/montecarlo_5000/``): its rows meet the issue's
+must-show figures, and this checkout's code flies its runs again to the last bit.
+
+The second test is what keeps the kept campaign evidence for main: a change of the flight
+software, the truth models or the dispersions that moves a run fails here, and the campaign has
+to be flown again (``docs/montecarlo.md``, "The kept campaign").
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from groundops.montecarlo.api import Campaign, summarise, verify_runs
+
+pytestmark = pytest.mark.timeout(900)
+
+KEPT = Path(__file__).resolve().parents[2] / "docs" / "montecarlo_5000"
+RUNS = 5000
+
+
+def _kept() -> tuple[dict, list[dict]]:
+    meta = json.loads((KEPT / "campaign.json").read_text())
+    rows = [json.loads(x) for x in (KEPT / "runs.jsonl").read_text().splitlines() if x.strip()]
+    return meta, rows
+
+
+def test_kept_campaign_rows_meet_the_landing_figures() -> None:
+    """Every kept row is a distinct run of seed 2026 with the default campaign; over the rows
+    kept: the 99.73 % ellipse lies inside 1 km of the target, the touchdown bounds (lateral
+    < 0.5 m/s, vertical < 1 m/s, rates < 1 °/s) hold in at least 99.7 % of runs, and each
+    ellipse holds its probability's share of landings within the binomial tolerance.
+
+    While the campaign is being flown the folder holds its finished rows (at least
+    200, enough for the binomial checks to mean something); a kept ``summary.json`` must be
+    the summary of exactly these rows."""
+    meta, rows = _kept()
+    assert meta["seed"] == 2026
+    assert meta["campaign"] == json.loads(json.dumps(Campaign().as_dict()))
+    idx = [r["index"] for r in rows]
+    assert idx == sorted(set(idx)) and 0 <= idx[0] and idx[-1] < RUNS
+    assert all(r["seed"] == [2026, r["index"]] for r in rows)
+    assert len(rows) >= 200
+    s = summarise(rows, Campaign.from_mapping(meta["campaign"]), meta["seed"])
+    assert s["touchdown_bounds_fraction"] >= 0.997
+    outer = s["ellipses"][-1]
+    assert outer["p"] == 0.9973 and outer["max_distance_from_target_m"] < 1000.0
+    assert [e["binomial_ok"] for e in s["ellipses"]] == [True, True, True], s["ellipses"]
+    kept_summary = KEPT / "summary.json"
+    if kept_summary.exists():
+        k = json.loads(kept_summary.read_text())
+        assert {key: k[key] for key in s} == json.loads(json.dumps(s))
+
+
+def test_kept_campaign_runs_fly_again_bit_for_bit() -> None:
+    """Run 0 and the run that landed with the least propellant, flown again with this code as
+    the campaign flew them: every input and result equal to the kept row."""
+    _, rows = _kept()
+    driest = min((r for r in rows if r.get("prop_end_kg") is not None),
+                 key=lambda r: r["prop_end_kg"])["index"]
+    res = verify_runs(KEPT, sorted({rows[0]["index"], driest}))
+    assert [r["differences"] for r in res] == [{} for _ in res], res
