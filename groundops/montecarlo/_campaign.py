@@ -108,12 +108,18 @@ class Campaign:
             hand-picked bias and noise) or ``"fitted"`` (fitted to the PCOC pipeline's
             errors, :meth:`onboard_sim.vehicle.LdsConfig.fitted`, 512² frames; its draws from
             a stream of its own, so the dispersions are unchanged).
+        rct_failed: RCT indices (0..15) failed off and declared before the pre-descent
+            plan (paper, "Actuator failure scenarios": the single RCT failure the design
+            accounts for). The checkpoint is built with them: block takeover or inner pair
+            dropped, the ground's plan for the thrust left (:func:`groundops.predescent.
+            plan_design`). Empty: the nominal campaign.
     """
 
     start: str = "descent"
     checkpoint_seed: int = 0
     max_flight_s: float = 1500.0
     lds_model: str = "default"
+    rct_failed: tuple[int, ...] = ()
     dispersions: Dispersions = field(default_factory=Dispersions)
     criteria: Criteria = field(default_factory=Criteria)
 
@@ -134,9 +140,11 @@ class Campaign:
             if extra:
                 raise CampaignError(f"campaign {name}: unknown key(s) {', '.join(sorted(extra))};"
                                     f" known: {', '.join(sorted(known))}")
-        extra = set(d) - {"start", "checkpoint_seed", "max_flight_s", "lds_model"}
+        extra = set(d) - {"start", "checkpoint_seed", "max_flight_s", "lds_model", "rct_failed"}
         if extra:
             raise CampaignError(f"campaign: unknown key(s) {', '.join(sorted(extra))}")
+        if "rct_failed" in d:
+            d["rct_failed"] = _rct_failed(d["rct_failed"])
         try:
             dd = Dispersions(**{k: tuple(v) if isinstance(v, list) else v
                                 for k, v in disp.items()})
@@ -161,32 +169,77 @@ class Campaign:
         return cls.from_mapping(read_mapping(path, "campaign file", CampaignError))
 
     def as_dict(self) -> dict[str, Any]:
-        """JSON-ready."""
-        return asdict(self)
+        """JSON-ready (``rct_failed`` only when set, so a nominal campaign's settings read as
+        they always have and its kept folders resume)."""
+        d = asdict(self)
+        if not self.rct_failed:
+            del d["rct_failed"]
+        else:
+            d["rct_failed"] = list(self.rct_failed)
+        return d
+
+    @property
+    def rct_failed_mask(self) -> int:
+        """``rct_failed`` as the TM ``thr_failed_mask`` bits."""
+        return sum(1 << i for i in set(self.rct_failed))
+
+
+def _rct_failed(value: Any) -> tuple[int, ...]:
+    """Validate the ``rct_failed`` campaign key: a list of RCT indices a plan exists for."""
+    from ..braking import BrakingError
+    from ..predescent import plan_design
+
+    if isinstance(value, int) and not isinstance(value, bool):
+        value = [value]
+    if not isinstance(value, (list, tuple)) or not all(
+            isinstance(i, int) and not isinstance(i, bool) for i in value):
+        raise CampaignError(f"campaign rct_failed must be a list of RCT indices 0..15, got "
+                            f"{value!r}")
+    bad = [i for i in value if not 0 <= i <= 15]
+    if bad:
+        raise CampaignError(f"campaign rct_failed: {bad} are not RCTs (indices 0..15: 0-7 the "
+                            "outer blocks, 8-15 the inner ring)")
+    idx = tuple(sorted(set(value)))
+    try:
+        plan_design(sum(1 << i for i in idx))
+    except BrakingError as exc:
+        raise CampaignError(f"campaign rct_failed {list(idx)}: {exc}") from exc
+    return idx
 
 
 # -- the nominal checkpoint, once per process ---------------------------------------------------
-_CHECKPOINTS: dict[tuple[str, int], Any] = {}
+_CHECKPOINTS: dict[tuple[str, int, tuple[int, ...]], Any] = {}
 
 
-def checkpoint(start: str, seed: int) -> Any:
+def checkpoint(start: str, seed: int, rct_failed: tuple[int, ...] = ()) -> Any:
     """The nominal spacecraft a run starts from (built once per process).
 
     Built with a perfect OD state (the scenario's own OD error draw is dropped): the runs'
     dispersions carry all of the OD error, so the landings scatter about the target and not
     about one shared OD error.
+
+    With ``rct_failed`` those RCTs fail off and are declared at the pre-descent start, before
+    the ground plans; start ``descent`` then flies the pre-descent sequence with the ground's
+    plan for the thrust left (as the ``pdi`` scenario does with none).
     """
-    key = (start, seed)
+    key = (start, seed, tuple(rct_failed))
     sc = _CHECKPOINTS.get(key)
     if sc is None:
         from onboard_sim.scenarios import build_scenario
         from onboard_sim.spacecraft import Spacecraft
 
         scen_seq, _ = np.random.SeedSequence(int(seed)).spawn(2)
-        init = build_scenario("pdi" if start == "descent" else "pre-descent",
-                              np.random.Generator(np.random.PCG64(scen_seq)))
+        name = "pdi" if start == "descent" and not rct_failed else "pre-descent"
+        init = build_scenario(name, np.random.Generator(np.random.PCG64(scen_seq)))
         init = replace(init, extras={**init.extras, "od_seed": None})
         sc = Spacecraft.from_init(init, seed)
+        for i in rct_failed:
+            sc.inject_fault("thruster_failed_off", index=int(i))
+            sc.declare_thruster_failed(int(i), True)
+        if rct_failed and start == "descent":
+            from onboard_sim.descent_scenarios import fly_predescent
+
+            fly_predescent(sc)
         _CHECKPOINTS[key] = sc
     return sc
 
@@ -364,7 +417,8 @@ def use_fitted_lds(sc: Any, rng: np.random.Generator) -> None:
 
 def prepare_run(campaign: Campaign, campaign_seed: int, index: int) -> tuple[Any, dict]:
     """The dispersed spacecraft of run ``index`` (ready to fly) and its inputs."""
-    sc = copy.deepcopy(checkpoint(campaign.start, campaign.checkpoint_seed))
+    sc = copy.deepcopy(checkpoint(campaign.start, campaign.checkpoint_seed,
+                                  campaign.rct_failed))
     rng = np.random.Generator(np.random.PCG64(run_seed(campaign_seed, index)))
     inputs = disperse(sc, rng, campaign.dispersions)
     if campaign.lds_model == "fitted":

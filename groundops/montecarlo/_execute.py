@@ -35,7 +35,7 @@ def _init_worker(campaign_dict: dict[str, Any]) -> None:
     from ._campaign import checkpoint
 
     c = Campaign.from_mapping(campaign_dict)
-    checkpoint(c.start, c.checkpoint_seed)
+    checkpoint(c.start, c.checkpoint_seed, c.rct_failed)
 
 
 def _task(args: tuple[dict[str, Any], int, int]) -> dict[str, Any]:

@@ -22,6 +22,7 @@ from groundops.montecarlo.api import (
     report_campaign,
     rerun,
     run_campaign,
+    run_one,
     summarise,
     verify_runs,
 )
@@ -209,3 +210,34 @@ def test_verify_flies_kept_rows_again_and_names_what_moved(tmp_path: Path) -> No
         verify_runs(out, [7])
     with pytest.raises(CampaignError, match="no campaign"):
         verify_runs(tmp_path / "nothing", [0])
+
+
+def test_an_rct_failure_campaign_flies_the_plan_for_the_thrust_left() -> None:
+    """``rct_failed: [0]`` (the paper's design case, an outer RCT out before the descent): the
+    runs start from a checkpoint with RCT 0 failed off and declared, block 2 in attitude
+    control, and the ground's braking table kept under what the failure leaves (703.3 N of
+    717.5 N: the nominal plan's 14.1 N margin); the nominal campaign's settings are unchanged
+    (no ``rct_failed`` key, so kept nominal folders still resume). Failures no plan covers and
+    indices that are not RCTs are refused with what to give."""
+    from groundops.montecarlo._campaign import checkpoint
+    from groundops.predescent import PLAN_VEHICLE, available_thrust_n
+
+    c = Campaign.from_mapping({"rct_failed": [0], "max_flight_s": 40.0})
+    assert c.as_dict()["rct_failed"] == [0] and c.rct_failed_mask == 1
+    assert "rct_failed" not in Campaign().as_dict()
+    assert Campaign.from_mapping(json.loads(json.dumps(c.as_dict()))) == c
+    row = run_one(c.as_dict(), 5, 0)
+    assert row["index"] == 0 and not row["landed"]          # 40 s of Braking flown
+    sc = checkpoint("descent", 0, (0,))
+    tm = sc.telemetry()
+    assert tm["thr_failed_mask"] == 1 and tm["thr_active_block"] == 2 and sc.mode == "DESCENT"
+    margin = available_thrust_n(0) - PLAN_VEHICLE.t_max_n
+    prepared = sc.init.extras["prepared"]
+    assert prepared["thr_failed_mask"] == 1
+    assert prepared["braking_thrust_max_n"] <= available_thrust_n(1) - margin + 1e-3
+    with pytest.raises(CampaignError, match="both outer RCT blocks"):
+        Campaign.from_mapping({"rct_failed": [0, 4]})
+    with pytest.raises(CampaignError, match=r"\[16\] are not RCTs"):
+        Campaign.from_mapping({"rct_failed": [16]})
+    with pytest.raises(CampaignError, match="list of RCT indices"):
+        Campaign.from_mapping({"rct_failed": "RCT 3"})
