@@ -595,6 +595,10 @@ def cmd_proc_run(args: argparse.Namespace) -> int:
     from .proc.errors import ProcedureError
 
     if args.server:
+        if args.step:
+            raise ProcedureError("--step holds a run on an embedded rehearsal; a run on a server "
+                                 "is paused and stepped from the console or with POST "
+                                 "/api/runs/{id}/pause|step|resume")
         return _proc_run_on_server(args)
     proc = _proc_load(args)
     params = parse_params(args.param or [])
@@ -613,6 +617,8 @@ def cmd_proc_run(args: argparse.Namespace) -> int:
               f"{'max' if math.isinf(args.speed) else args.speed}"
               + ("" if policy else "; prompts, releases and failures are asked here"),
               flush=True)
+        if args.step:
+            run.step_over()            # hold at the first step() marker
         run.start()
         _follow(run, user)
     finally:
@@ -627,15 +633,32 @@ def cmd_proc_run(args: argparse.Namespace) -> int:
     return 0 if run.state == "completed" else 1
 
 
+def _pause_question(run) -> str:
+    """Where a paused run holds, as the terminal asks it."""
+    snap = run.snapshot()
+    where = f"step '{snap['step']}'" if snap["step"] else "the start"
+    if snap["line"]:
+        where += f", line {snap['line']}"
+        if snap["file"] and snap["file"] != run.procedure.name:
+            where += f" of {snap['file']}"
+    return (f"? paused at {where}: step to the next step, continue, or abort? "
+            "[step/continue/abort, Enter steps] ")
+
+
 def _follow(run, user: str) -> None:
     """Print the run's as-run entries as they come; answer its prompts, critical releases and
-    failure decisions from the terminal. Ends when the run logged its end."""
+    failure decisions from the terminal. Ends when the run logged its end.
+
+    A paused run (``--step`` at each ``step()`` marker, or Ctrl-C at any line) is asked what to
+    do: step (run to the next marker and hold), continue, or abort. The lockstep rehearsal does
+    not advance while the run holds. Ctrl-C again while it holds aborts the run."""
     from .proc.errors import ProcedureError
 
     k = 0
     ended = False
     asked: set[int] = set()
     interrupts = 0
+    hold_asked = 0
     # A failure holds for a decision only without a policy or with on_failure: hold.
     holds = run.policy is None or run.policy.on_failure == "hold"
     while not ended:
@@ -657,6 +680,16 @@ def _follow(run, user: str) -> None:
                         run.abort()
             if ended:
                 break
+            if run.state == "paused" and run.holds != hold_asked and not run.asrun.since(k):
+                hold_asked = run.holds
+                while True:
+                    a = _ask(_pause_question(run)).lower() or "step"
+                    if a in ("step", "continue", "abort"):
+                        break
+                {"step": run.step_over, "continue": run.resume, "abort": run.abort}[a]()
+                interrupts = 0
+                time.sleep(0.05)
+                continue
             p = run.prompt_pending
             if p is not None and id(p) not in asked:
                 asked.add(id(p))
@@ -696,10 +729,15 @@ def _follow(run, user: str) -> None:
             run.join()
         except KeyboardInterrupt:
             interrupts += 1
-            if interrupts > 1:
+            if interrupts > 2:
                 raise
-            print("\ninterrupt: aborting the run (Ctrl-C again to quit at once)", flush=True)
-            run.abort()
+            if interrupts == 1 and run.state not in ("paused", "failed"):
+                print("\ninterrupt: pausing the run (Ctrl-C again to abort it)", flush=True)
+                run.pause()
+            else:
+                print("\ninterrupt: aborting the run (Ctrl-C again to quit at once)",
+                      flush=True)
+                run.abort()
     run.join()
 
 
@@ -847,6 +885,9 @@ def _add_proc_parser(sub) -> None:
                    help="archive directory (default: the user's data directory)")
     q.add_argument("--export", type=Path, default=None, metavar="FILE",
                    help="write the as-run log at the end (.md or .html)")
+    q.add_argument("--step", action="store_true",
+                   help="hold at each step() marker and ask: step, continue or abort (Ctrl-C "
+                        "holds a run at its next line the same way)")
     q.add_argument("--server", default=None, metavar="URL",
                    help="run it on this ground server instead (http://127.0.0.1:8000); the "
                         "password is read from the terminal or stdin")

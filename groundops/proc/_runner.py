@@ -271,6 +271,8 @@ class ProcedureRun:
         self._pause_req = False
         self._pause_at_step = False
         self._abort_req = False
+        self.holds = 0
+        """How many times the run has held (paused); a new hold has a new count."""
         self._decision: str | None = None
         self._answer: str | None = None
         self._thread: threading.Thread | None = None
@@ -530,6 +532,7 @@ class ProcedureRun:
                 raise ProcedureAborted("aborted by an operator")
             if self._pause_req:
                 prev = self.state
+                self.holds += 1
                 self._set_state("paused")
                 while self._pause_req and not self._abort_req:
                     self._cv.wait(0.2)

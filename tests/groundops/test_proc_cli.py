@@ -179,3 +179,54 @@ def test_pacing_keeps_sim_time_below_speed_times_wall_time():
     # loaded machine is slower, never faster).
     assert sim_s == pytest.approx(10.0, abs=0.11)
     assert wall_s >= sim_s / 20.0 - 0.01
+
+
+def test_run_step_holds_at_each_step_and_asks(procs: Path, tmp_path: Path):
+    """``--step`` holds at the first step() marker; "step" (or Enter) runs to the next marker
+    and holds again; "continue" runs on without holding; the answers land in the as-run log.
+    "abort" at a hold ends the run aborted, exit 1."""
+    r = _run(["proc", "run", "ask", "--dir", str(procs), "--param", "wait_s=1", "--step",
+              "--archive", str(tmp_path / "a")], input="step\n\ncontinue\ngo\n")
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = r.stdout
+    held = [ln.split("? paused at ")[1].split(":")[0] for ln in out.splitlines()
+            if "? paused at " in ln]
+    src = ASK.splitlines()
+    lines = {name: next(i for i, ln in enumerate(src, 1) if f'step("{name}")' in ln)
+             for name in ("Check mode", "Coast", "Decide")}
+    # Held at each marker's line, before the next line runs.
+    assert held == [f"step 'Check mode', line {lines['Check mode']}",
+                    f"step 'Coast', line {lines['Coast']}",
+                    f"step 'Decide', line {lines['Decide']}"], out
+    assert out.count("operator: run to the next step") == 3 and "operator: resume" in out
+    assert "branch: go" in out and out.rstrip().splitlines()[-2] == "completed"
+    r = _run(["proc", "run", "ask", "--dir", str(procs), "--step",
+              "--archive", str(tmp_path / "b")], input="abort\n")
+    assert r.returncode == 1 and "aborted" in r.stdout.splitlines()[-2], r.stdout
+    assert "verify" not in r.stdout                    # held before its first verification
+
+
+def test_ctrl_c_holds_a_running_procedure_and_asks(procs: Path, tmp_path: Path):
+    """Ctrl-C during a coast holds the run (the rehearsal waits with it) and asks; "continue"
+    finishes it. A second Ctrl-C at a hold would abort."""
+    import signal
+
+    p = subprocess.Popen([*GROUNDOPS, "proc", "run", "ask", "--dir", str(procs), "--param",
+                          "wait_s=30", "--speed", "10", "--archive", str(tmp_path / "a")],
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    assert p.stdin is not None and p.stdout is not None
+    p.stdin.write("continue\ngo\n")
+    p.stdin.flush()
+    seen = []
+    for ln in p.stdout:
+        seen.append(ln)
+        if "Coast" in ln:
+            break
+    time.sleep(0.5)
+    p.send_signal(signal.SIGINT)
+    rest, err = p.communicate(timeout=120)
+    out = "".join(seen) + rest
+    assert p.returncode == 0, out + err
+    assert "interrupt: pausing the run" in out and "? paused at step 'Coast'" in out
+    assert "branch: go" in out
