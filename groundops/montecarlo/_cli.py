@@ -103,6 +103,10 @@ def _brief(s: dict[str, Any]) -> dict[str, Any]:
     brief["ellipses"] = [{k: e[k] for k in ("p", "k", "fraction", "binomial_ok",
                                              "max_distance_from_target_m")}
                          for e in s.get("ellipses", [])]
+    fit = s.get("propellant_vs_mass")
+    if fit:
+        brief["propellant_left_at_min_mass_kg"] = round(fit["at_min_mass_kg"], 2)
+        brief["p_dry_estimate"] = fit["p_dry"]
     return brief
 
 

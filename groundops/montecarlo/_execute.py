@@ -7,9 +7,10 @@ Output folder:
   campaign keeps them; ``--resume`` skips the indices already there);
 * ``runs.csv``: the same, one row per run in index order (inputs and results);
 * ``summary.json``: campaign, success rate, statistics, ellipses with their empirical fractions
-  and binomial checks, worst cases;
+  and binomial checks, worst cases, propellant left against the start mass (fit, dry fraction);
 * ``dispersion.png`` (landings with the 68.27 / 95.45 / 99.73 % ellipses), ``touchdown.png``
-  (vertical vs lateral speed, body rate), ``propellant.png`` (propellant at the end).
+  (vertical vs lateral speed, body rate), ``propellant.png`` (propellant at the end: histogram,
+  and against the start mass).
 """
 
 from __future__ import annotations
@@ -281,7 +282,44 @@ def summarise(rows: list[dict[str, Any]], campaign: Campaign, seed: int) -> dict
         worst["prop_end_kg"] = {"index": w["index"], "value": w["prop_end_kg"]}
     s["worst"] = worst
     s["failed_runs"] = [r["index"] for r in rows if not r.get("success")]
+    s["propellant_vs_mass"] = propellant_margin(rows, campaign.dispersions.mass_kg)
     return s
+
+
+def propellant_margin(rows: list[dict[str, Any]], mass_bounds_kg: tuple[float, float]
+                      ) -> dict[str, Any] | None:
+    """Propellant left at the end against the start mass: a straight-line fit and what it says
+    about running dry, beyond what a few hundred runs can show.
+
+    The start-mass dispersion is all propellant (the onboard book-keeping keeps the nominal), so
+    the lightest vehicles land with the least. Assumes Gaussian scatter about the line (stated,
+    not tested; a model, not a count).
+
+    Args:
+        rows: Campaign rows (``mass_kg``, ``prop_end_kg``).
+        mass_bounds_kg: The campaign's uniform start-mass range, kg.
+
+    Returns:
+        ``slope_kg_per_kg``, ``at_min_mass_kg`` and ``at_max_mass_kg`` (the line at the range's
+        ends), ``residual_sd_kg``, ``p_dry`` (fraction of runs expected to end with none left,
+        mass uniform over the range), ``runs``; None with fewer than 10 rows.
+    """
+    from scipy.stats import norm
+
+    pts = [(r["mass_kg"], r["prop_end_kg"]) for r in rows
+           if r.get("mass_kg") is not None and r.get("prop_end_kg") is not None]
+    if len(pts) < 10:
+        return None
+    m, p = np.array(pts, float).T
+    lo, hi = mass_bounds_kg
+    slope, icpt = np.polyfit(m - lo, p, 1)
+    sd = float(np.std(p - (icpt + slope * (m - lo)), ddof=2))
+    grid = np.linspace(0.0, hi - lo, 401)
+    p_dry = float(np.mean(norm.cdf(-(icpt + slope * grid) / sd))) if sd > 0 else \
+        float(np.mean(icpt + slope * grid <= 0.0))
+    return {"slope_kg_per_kg": float(slope), "at_min_mass_kg": float(icpt),
+            "at_max_mass_kg": float(icpt + slope * (hi - lo)), "residual_sd_kg": sd,
+            "p_dry": p_dry, "runs": len(pts)}
 
 
 def _flat(row: dict[str, Any]) -> dict[str, Any]:

@@ -65,13 +65,27 @@ def plot_all(out: Path, rows: list[dict[str, Any]], summary: dict[str, Any]) -> 
     for a in (a1, a2):
         a.grid(alpha=0.3)
     files.append(_save(fig, out / "touchdown.png"))
-    fig, ax = plt.subplots(figsize=(6, 4))
-    prop = [r["prop_end_kg"] for r in rows if r.get("prop_end_kg") is not None]
+    # Beside the histogram, propellant left against the start mass: the start-mass dispersion
+    # is propellant (the onboard book-keeping keeps the nominal), the main driver of the margin.
+    fig, (ax, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    have = [r for r in rows if r.get("prop_end_kg") is not None]
+    prop = [r["prop_end_kg"] for r in have]
     if prop:
         ax.hist(prop, bins=max(5, int(math.sqrt(len(prop)))))
+        ok = np.array([bool(r.get("success")) for r in have])
+        mass = np.array([r.get("mass_kg", np.nan) for r in have], float)
+        p = np.array(prop)
+        a2.scatter(mass[ok], p[ok], s=6, c="tab:blue", label="success")
+        if (~ok).any():
+            a2.scatter(mass[~ok], p[~ok], s=12, c="tab:red", marker="x", label="failed")
+        a2.axhline(0.0, color="r", lw=1)
+        a2.legend(loc="upper left", fontsize=8)
     ax.set_xlabel("propellant left at the end, kg")
     ax.set_ylabel("runs")
-    ax.grid(alpha=0.3)
+    a2.set_xlabel("mass at the start, kg")
+    a2.set_ylabel("propellant left at the end, kg")
+    for a in (ax, a2):
+        a.grid(alpha=0.3)
     files.append(_save(fig, out / "propellant.png"))
     return files
 

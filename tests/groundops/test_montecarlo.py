@@ -241,3 +241,29 @@ def test_an_rct_failure_campaign_flies_the_plan_for_the_thrust_left() -> None:
         Campaign.from_mapping({"rct_failed": [16]})
     with pytest.raises(CampaignError, match="list of RCT indices"):
         Campaign.from_mapping({"rct_failed": "RCT 3"})
+
+
+def test_propellant_margin_fit_recovers_a_known_line_and_its_dry_fraction() -> None:
+    """Rows drawn from prop = 0.5 + 0.5 (m − 447) kg with 0.5 kg Gaussian scatter, m uniform on
+    447..455: the fit gives the line (to 0.02) and the scatter (to 2 %), and the dry fraction
+    matches the closed form, the mean over m of Φ(−(0.5 + 0.5 (m − 447)) / 0.5) (0.0104), to
+    5 %; it is also the fraction of the drawn rows below zero, to binomial 3σ."""
+    from scipy.integrate import quad
+    from scipy.stats import norm
+
+    from groundops.montecarlo._execute import propellant_margin
+
+    rng = np.random.default_rng(3)
+    m = rng.uniform(447.0, 455.0, 20_000)
+    p = 0.5 + 0.5 * (m - 447.0) + rng.normal(0.0, 0.5, m.size)
+    rows = [{"mass_kg": float(a), "prop_end_kg": float(b)} for a, b in zip(m, p)]
+    fit = propellant_margin(rows, (447.0, 455.0))
+    assert fit is not None and fit["runs"] == 20_000
+    assert fit["slope_kg_per_kg"] == pytest.approx(0.5, abs=0.02)
+    assert fit["at_min_mass_kg"] == pytest.approx(0.5, abs=0.02)
+    assert fit["at_max_mass_kg"] == pytest.approx(4.5, abs=0.02)
+    assert fit["residual_sd_kg"] == pytest.approx(0.5, rel=0.02)
+    exact = quad(lambda x: norm.cdf(-(0.5 + 0.5 * x) / 0.5), 0.0, 8.0)[0] / 8.0
+    assert fit["p_dry"] == pytest.approx(exact, rel=0.05)
+    assert abs(np.mean(p < 0.0) - exact) < 3.0 * math.sqrt(exact * (1 - exact) / p.size)
+    assert propellant_margin(rows[:9], (447.0, 455.0)) is None
