@@ -62,3 +62,38 @@ def test_kept_campaign_runs_fly_again_bit_for_bit() -> None:
                  key=lambda r: r["prop_end_kg"])["index"]
     res = verify_runs(KEPT, sorted({rows[0]["index"], driest}))
     assert [r["differences"] for r in res] == [{} for _ in res], res
+
+
+RCT_KEPT = KEPT.parent / "montecarlo_rct"
+"""Kept campaigns with one RCT failed off and declared before the descent (100 runs each)."""
+
+
+@pytest.mark.parametrize(("name", "failed_runs"), [("rct0", []), ("rct4", [6, 12, 83, 94]),
+                                                  ("rct8", [])])
+def test_kept_rct_failure_campaigns_hold_the_figures_the_docs_give(
+        name: str, failed_runs: list[int]) -> None:
+    """Each kept RCT-failure campaign is 100 runs of seed 2026 with that one RCT failed; its
+    kept summary is the summary of its rows (the figures in docs/montecarlo.md come from it);
+    the runs that failed are the ones the docs name (RCT 4, block 2 out: four light vehicles
+    ran dry in the last metres and touched down at 1.5-1.7 m/s)."""
+    folder = RCT_KEPT / name
+    meta = json.loads((folder / "campaign.json").read_text())
+    rows = [json.loads(x) for x in (folder / "runs.jsonl").read_text().splitlines() if x.strip()]
+    assert meta["seed"] == 2026 and meta["campaign"]["rct_failed"] == [int(name[3:])]
+    assert sorted(r["index"] for r in rows) == list(range(100))
+    s = summarise(rows, Campaign.from_mapping(meta["campaign"]), meta["seed"])
+    kept = json.loads((folder / "summary.json").read_text())
+    assert {key: kept[key] for key in s} == json.loads(json.dumps(s))
+    assert s["failed_runs"] == failed_runs and s["success"] == 100 - len(failed_runs)
+    for r in rows:
+        if r["index"] in failed_runs:
+            assert r["failed_criteria"] == ["vertical speed"] and r["prop_end_kg"] == 0.0
+
+
+def test_kept_outer_block_failure_campaign_flies_again_bit_for_bit() -> None:
+    """The driest run of the RCT-0 campaign (an outer block out), flown again with this code."""
+    folder = RCT_KEPT / "rct0"
+    rows = [json.loads(x) for x in (folder / "runs.jsonl").read_text().splitlines() if x.strip()]
+    driest = min(rows, key=lambda r: r["prop_end_kg"])["index"]
+    res = verify_runs(folder, [driest])
+    assert res[0]["differences"] == {}, res
