@@ -180,6 +180,38 @@ def plan_design(thr_failed_mask: int = 0) -> PlanDesign:
                        "RCT failure is designed for; no-go")
 
 
+DEGRADED_EVIDENCE: dict[str, tuple[int, int, str]] = {
+    "outer": (196, 200, "the lightest vehicles can run dry in the vertical descent and touch "
+                        "down at 1.5-1.7 m/s"),
+    "inner": (100, 100, "at least 1.5 kg of propellant left"),
+}
+"""What the Monte Carlo of each degraded plan showed: ``(runs landed within the criteria, runs,
+what to expect)``, from the kept campaigns ``docs/montecarlo_rct/`` (RCT 0 and RCT 4 for an
+outer block, 100 runs each; RCT 8 for an inner pair; seed 2026, default dispersions). A test
+keeps these counts equal to the kept summaries."""
+
+
+def degraded_outlook(thr_failed_mask: int) -> str | None:
+    """The Monte Carlo evidence for the plan these declared RCT failures get, in words, for the
+    flight director's go/no-go; None with no failure.
+
+    Raises:
+        BrakingError: As :func:`available_thrust_n` (bits outside RCT 0..15).
+    """
+    from onboard_sim.actuators import lander_rct_layout   # mission data shared with the sim
+
+    mask = int(thr_failed_mask)
+    available_thrust_n(mask)
+    if not mask:
+        return None
+    specs = lander_rct_layout()
+    outer = any(mask >> s.index & 1 and s.block != 0 for s in specs)
+    ok, n, expect = DEGRADED_EVIDENCE["outer" if outer else "inner"]
+    what = "an outer RCT block out" if outer else "an inner RCT pair out"
+    return (f"Monte Carlo of the degraded plan with {what}: {ok} of {n} dispersed runs met "
+            f"every landing criterion ({100.0 * ok / n:.0f} %); {expect}")
+
+
 @dataclass(frozen=True)
 class Wait:
     """What to wait for before sending a command of the plan (onboard time).

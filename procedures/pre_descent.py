@@ -313,12 +313,17 @@ def main(seed: int | None = None, od_before_pdi_s: float = 600.0,
         + _degraded_lead_s(planned_mask)
     plan = build_plan(od, mass_kg=mass, pdi_before_perilune_s=lead,
                       thr_failed_mask=planned_mask)
+    outlook = ""
     if planned_mask:
+        from groundops.predescent import degraded_outlook
+
         branch("rct_degraded_plan")
         log(f"degraded plan for RCT mask 0x{planned_mask:04X}: "
             f"{plan.design.thrust_available_n:.0f} N available, braking up to "
             f"{plan.design.vehicle.t_max_n:.0f} N, Approach entry "
             f"{plan.design.entry.v_h_mps:.0f} m/s")
+        outlook = f" {degraded_outlook(planned_mask)}."
+        log(outlook.strip())
     prof = plan.profile
     pdi_s = plan.pdi_obt_ns / 1e9
     log(f"braking profile: {len(prof.rows)} rows, CRC-32 0x{prof.crc32:08X}, "
@@ -334,7 +339,8 @@ def main(seed: int | None = None, od_before_pdi_s: float = 600.0,
 
     step("Go / no-go for the pre-descent uplink")
     if prompt(f"Braking profile {len(prof.rows)} rows, {prof.propellant_kg:.0f} kg, PDI at "
-              f"{pdi_s:.1f} s onboard. Go for the pre-descent uplink?", ["go", "no-go"]) != "go":
+              f"{pdi_s:.1f} s onboard.{outlook} Go for the pre-descent uplink?",
+              ["go", "no-go"]) != "go":
         branch("no_go_uplink")
         return {}
     up = _Uplink(plan)

@@ -97,3 +97,23 @@ def test_kept_outer_block_failure_campaign_flies_again_bit_for_bit() -> None:
     driest = min(rows, key=lambda r: r["prop_end_kg"])["index"]
     res = verify_runs(folder, [driest])
     assert res[0]["differences"] == {}, res
+
+
+def test_the_go_no_go_evidence_of_the_degraded_plans_is_the_kept_campaigns() -> None:
+    """``pre_descent`` shows the flight director, at the uplink go/no-go, what the Monte Carlo
+    of the degraded plan showed (``groundops.predescent.DEGRADED_EVIDENCE``); those counts are
+    the kept campaigns' (outer block: RCT 0 and RCT 4; inner pair: RCT 8), and the inner pair's
+    stated propellant floor holds in its rows."""
+    from groundops.predescent import DEGRADED_EVIDENCE, degraded_outlook
+
+    def kept(name: str) -> dict:
+        return json.loads((RCT_KEPT / name / "summary.json").read_text())
+
+    outer = [kept("rct0"), kept("rct4")]
+    assert DEGRADED_EVIDENCE["outer"][:2] == (sum(s["success"] for s in outer),
+                                             sum(s["runs"] for s in outer))
+    inner = kept("rct8")
+    assert DEGRADED_EVIDENCE["inner"][:2] == (inner["success"], inner["runs"])
+    assert inner["statistics"]["prop_end_kg"]["min"] >= 1.5
+    assert "196 of 200" in degraded_outlook(1 << 4) and "100 of 100" in degraded_outlook(1 << 9)
+    assert degraded_outlook(0) is None
