@@ -181,9 +181,9 @@ def plan_design(thr_failed_mask: int = 0) -> PlanDesign:
 
 
 DEGRADED_EVIDENCE: dict[str, tuple[int, int, str]] = {
-    "outer": (196, 200, "the lightest vehicles can run dry in the vertical descent and touch "
-                        "down at 1.5-1.7 m/s"),
-    "inner": (100, 100, "at least 1.5 kg of propellant left"),
+    "outer": (200, 200, "the lightest vehicles land with the least propellant, at least "
+                        "0.7 kg"),
+    "inner": (100, 100, "at least 2.5 kg of propellant left"),
 }
 """What the Monte Carlo of each degraded plan showed: ``(runs landed within the criteria, runs,
 what to expect)``, from the kept campaigns ``docs/montecarlo_rct/`` (RCT 0 and RCT 4 for an

@@ -230,6 +230,10 @@ class DescentConfig:
         vertical_start_m: Pad clearance where the vertical descent starts, m (paper: 10 m).
         vertical_sink_mps: (at vertical start, at the main-engine cut-off) sink reference,
             m/s, linear in clearance.
+        vertical_sink_degraded_mps: ... with a declared RCT failure that removes thrust, m/s
+            ((1.5, 0.25): the vertical descent takes ≈ 14 s instead of ≈ 20-26 s; it burns
+            ≈ 0.13 kg/s, and with an outer block out 4 of 100 Monte Carlo runs ran dry in it,
+            docs/montecarlo.md; the end speed at the cut-off is the nominal one).
         me_cutoff_m: Main-engine cut-off clearance, m.
         me_cutoff_degraded_m: ... with a declared RCT failure that removes thrust, m (0.6 m:
             the engine throat ≈ 1.35 m and its exit ≈ 1.1 m above the ground, above the
@@ -318,6 +322,7 @@ class DescentConfig:
     sink_min_mps: float = 0.8
     vertical_start_m: float = 10.0
     vertical_sink_mps: tuple[float, float] = (0.8, 0.25)
+    vertical_sink_degraded_mps: tuple[float, float] = (1.5, 0.25)
     me_cutoff_m: float = 1.3
     me_cutoff_degraded_m: float = 0.6
     rct_cutoff_m: float = 0.15
@@ -1535,8 +1540,8 @@ class DescentGnc:
         now = t_ns * 1e-9
         kf = self.kf
         p_T, v_T = self.nav_T(now)
-        me_cutoff_m = (cfg.me_cutoff_degraded_m
-                       if self._rct_degraded(inner_pairs, active, passive) else cfg.me_cutoff_m)
+        degraded = self._rct_degraded(inner_pairs, active, passive)
+        me_cutoff_m = cfg.me_cutoff_degraded_m if degraded else cfg.me_cutoff_m
         up_I = self._from_T((0.0, 0.0, 1.0), now)
         h = kf.h
         vz = kf.v
@@ -1569,7 +1574,7 @@ class DescentGnc:
         elif self.phase is DescentPhase.TERMINAL:
             v_ref = -max(cfg.sink_min_mps, min(cfg.sink_max_mps, h / cfg.sink_tau_s))
         else:
-            v0, v1 = cfg.vertical_sink_mps
+            v0, v1 = cfg.vertical_sink_degraded_mps if degraded else cfg.vertical_sink_mps
             f = max(0.0, min(1.0, (h - me_cutoff_m) / (cfg.vertical_start_m - me_cutoff_m)))
             v_ref = -(v1 + f * (v0 - v1))
         # --- lateral reference (Turn-frame horizontal)

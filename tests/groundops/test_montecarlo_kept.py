@@ -68,14 +68,12 @@ RCT_KEPT = KEPT.parent / "montecarlo_rct"
 """Kept campaigns with one RCT failed off and declared before the descent (100 runs each)."""
 
 
-@pytest.mark.parametrize(("name", "failed_runs"), [("rct0", []), ("rct4", [6, 12, 83, 94]),
-                                                  ("rct8", [])])
-def test_kept_rct_failure_campaigns_hold_the_figures_the_docs_give(
-        name: str, failed_runs: list[int]) -> None:
+@pytest.mark.parametrize("name", ["rct0", "rct4", "rct8"])
+def test_kept_rct_failure_campaigns_hold_the_figures_the_docs_give(name: str) -> None:
     """Each kept RCT-failure campaign is 100 runs of seed 2026 with that one RCT failed; its
     kept summary is the summary of its rows (the figures in docs/montecarlo.md come from it);
-    the runs that failed are the ones the docs name (RCT 4, block 2 out: four light vehicles
-    ran dry in the last metres and touched down at 1.5-1.7 m/s)."""
+    every run met the criteria and landed with propellant left (before the degraded vertical
+    descent, four light vehicles of the RCT-4 campaign ran dry)."""
     folder = RCT_KEPT / name
     meta = json.loads((folder / "campaign.json").read_text())
     rows = [json.loads(x) for x in (folder / "runs.jsonl").read_text().splitlines() if x.strip()]
@@ -84,15 +82,14 @@ def test_kept_rct_failure_campaigns_hold_the_figures_the_docs_give(
     s = summarise(rows, Campaign.from_mapping(meta["campaign"]), meta["seed"])
     kept = json.loads((folder / "summary.json").read_text())
     assert {key: kept[key] for key in s} == json.loads(json.dumps(s))
-    assert s["failed_runs"] == failed_runs and s["success"] == 100 - len(failed_runs)
-    for r in rows:
-        if r["index"] in failed_runs:
-            assert r["failed_criteria"] == ["vertical speed"] and r["prop_end_kg"] == 0.0
+    assert s["failed_runs"] == [] and s["success"] == 100
+    assert min(r["prop_end_kg"] for r in rows) > 0.5
 
 
 def test_kept_outer_block_failure_campaign_flies_again_bit_for_bit() -> None:
-    """The driest run of the RCT-0 campaign (an outer block out), flown again with this code."""
-    folder = RCT_KEPT / "rct0"
+    """The driest run of the RCT-4 campaign (an outer block out; the campaign whose light
+    vehicles ran dry before the degraded vertical descent), flown again with this code."""
+    folder = RCT_KEPT / "rct4"
     rows = [json.loads(x) for x in (folder / "runs.jsonl").read_text().splitlines() if x.strip()]
     driest = min(rows, key=lambda r: r["prop_end_kg"])["index"]
     res = verify_runs(folder, [driest])
@@ -112,8 +109,9 @@ def test_the_go_no_go_evidence_of_the_degraded_plans_is_the_kept_campaigns() -> 
     outer = [kept("rct0"), kept("rct4")]
     assert DEGRADED_EVIDENCE["outer"][:2] == (sum(s["success"] for s in outer),
                                              sum(s["runs"] for s in outer))
+    assert min(s["statistics"]["prop_end_kg"]["min"] for s in outer) >= 0.7
     inner = kept("rct8")
     assert DEGRADED_EVIDENCE["inner"][:2] == (inner["success"], inner["runs"])
-    assert inner["statistics"]["prop_end_kg"]["min"] >= 1.5
-    assert "196 of 200" in degraded_outlook(1 << 4) and "100 of 100" in degraded_outlook(1 << 9)
+    assert inner["statistics"]["prop_end_kg"]["min"] >= 2.5
+    assert "200 of 200" in degraded_outlook(1 << 4) and "100 of 100" in degraded_outlook(1 << 9)
     assert degraded_outlook(0) is None
