@@ -230,3 +230,11 @@ def test_ctrl_c_holds_a_running_procedure_and_asks(procs: Path, tmp_path: Path):
     assert p.returncode == 0, out + err
     assert "interrupt: pausing the run" in out and "? paused at step 'Coast'" in out
     assert "branch: go" in out
+
+
+def test_step_on_a_server_run_is_refused_with_where_to_step_it(procs: Path, capsys):
+    """``--step`` holds an embedded run; a server run is stepped from the console or the API,
+    and the refusal says so before anything connects."""
+    assert main(["proc", "run", "ask", "--dir", str(procs), "--server", "http://127.0.0.1:9",
+                 "--step"]) == 2
+    assert "POST /api/runs/{id}/pause|step|resume" in capsys.readouterr().err
