@@ -131,18 +131,12 @@ def report_campaign(out: Path, into: Path | None = None) -> dict[str, Any]:
     Raises:
         CampaignError: ``out`` holds no campaign (no ``campaign.json``) or no finished run.
     """
-    meta_path = out / "campaign.json"
-    if not meta_path.exists():
-        raise CampaignError(f"{out} holds no campaign (no campaign.json); give the --out "
-                            "folder of a campaign")
-    meta = json.loads(meta_path.read_text())
-    campaign = Campaign.from_mapping(meta["campaign"])
-    done = _done_indices(out / "runs.jsonl")
+    campaign, seed, done = _kept_campaign(out)
     if not done:
         raise CampaignError(f"{out} holds no finished run yet; report again once runs.jsonl "
                             "has rows")
     rows = [done[k] for k in sorted(done)]
-    summary = summarise(rows, campaign, int(meta["seed"]))
+    summary = summarise(rows, campaign, seed)
     summary["finished_runs"] = len(rows)
     summary["highest_index"] = rows[-1]["index"]
     dest = into if into is not None else out / "interim"
@@ -169,14 +163,8 @@ def verify_runs(out: Path, indices: list[int]) -> list[dict[str, Any]]:
     Raises:
         CampaignError: ``out`` holds no campaign, or an index has no row.
     """
-    meta_path = out / "campaign.json"
-    if not meta_path.exists():
-        raise CampaignError(f"{out} holds no campaign (no campaign.json); give the --out "
-                            "folder of a campaign")
-    meta = json.loads(meta_path.read_text())
-    cdict = Campaign.from_mapping(meta["campaign"]).as_dict()
-    seed = int(meta["seed"])
-    done = _done_indices(out / "runs.jsonl")
+    campaign, seed, done = _kept_campaign(out)
+    cdict = campaign.as_dict()
     missing = [k for k in indices if k not in done]
     if missing:
         raise CampaignError(f"{out} has no row for run(s) {missing}; verify runs it finished "
@@ -190,6 +178,25 @@ def verify_runs(out: Path, indices: list[int]) -> list[dict[str, Any]]:
                 if kept.get(key) != now.get(key)}
         results.append({"index": k, "identical": not diff, "differences": diff})
     return results
+
+
+def _kept_campaign(out: Path) -> tuple[Campaign, int, dict[int, dict[str, Any]]]:
+    """The campaign, seed and finished rows (by index) kept in ``out``.
+
+    Raises:
+        CampaignError: ``out`` has no readable ``campaign.json``.
+    """
+    meta_path = out / "campaign.json"
+    if not meta_path.exists():
+        raise CampaignError(f"{out} holds no campaign (no campaign.json); give the --out "
+                            "folder of a campaign")
+    try:
+        meta = json.loads(meta_path.read_text())
+        campaign, seed = Campaign.from_mapping(meta["campaign"]), int(meta["seed"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise CampaignError(f"{meta_path} is not a campaign record ({exc}); restore it from "
+                            "git or fly the campaign again into a new --out") from exc
+    return campaign, seed, _done_indices(out / "runs.jsonl")
 
 
 def _execute(cdict: dict[str, Any], seed: int, todo: list[int], workers: int | None,

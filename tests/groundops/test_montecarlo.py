@@ -193,7 +193,8 @@ def test_each_run_gets_its_own_sensor_realisation_drawn_from_the_filter_covarian
 def test_verify_flies_kept_rows_again_and_names_what_moved(tmp_path: Path) -> None:
     """``--verify K`` re-flies rows of a kept campaign with this code: identical rows pass; a row
     whose kept result no longer matches is reported with the key that moved and exit 1; an index
-    the campaign never finished is refused with the range it has."""
+    the campaign never finished is refused with the range it has, and a damaged campaign
+    record is refused with where to get it back."""
     out = tmp_path / "c"
     run_campaign(SHORT, runs=2, seed=5, out=out, workers=1, progress=False)
     res = verify_runs(out, [1, 0])
@@ -210,6 +211,11 @@ def test_verify_flies_kept_rows_again_and_names_what_moved(tmp_path: Path) -> No
         verify_runs(out, [7])
     with pytest.raises(CampaignError, match="no campaign"):
         verify_runs(tmp_path / "nothing", [0])
+    (out / "campaign.json").write_text('{"campaign": {')     # a record cut mid-write
+    with pytest.raises(CampaignError, match="not a campaign record.*restore it from git"):
+        verify_runs(out, [0])
+    with pytest.raises(CampaignError, match="not a campaign record"):
+        report_campaign(out)
 
 
 def test_an_rct_failure_campaign_flies_the_plan_for_the_thrust_left() -> None:
