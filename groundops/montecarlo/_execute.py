@@ -112,6 +112,11 @@ def run_campaign(campaign: Campaign, *, runs: int, seed: int, out: Path,
                              progress):
             keep(row)
     wall = time.perf_counter() - t0
+    # Workers finish out of order; the finished table is kept in index order, so a campaign's
+    # runs.jsonl is the same bytes however many workers (or which cluster) flew it.
+    tmp = jsonl.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(json.dumps(done[k]) + "\n" for k in sorted(done)))
+    os.replace(tmp, jsonl)
     rows = [done[k] for k in sorted(done) if k < runs]
     summary = summarise(rows, campaign, seed)
     summary["wall_s"] = wall

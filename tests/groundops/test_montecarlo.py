@@ -94,6 +94,10 @@ def test_same_seed_same_table_resume_and_dask(tmp_path: Path) -> None:
         run_campaign(SHORT, runs=3, seed=5, out=tmp_path / "d",
                      dask_address=cluster.scheduler_address, progress=False)
     assert _rows(tmp_path / "d") == ra
+    # a finished table is kept in index order: the same bytes however the runs were flown
+    table = (tmp_path / "a" / "runs.jsonl").read_bytes()
+    assert (tmp_path / "b" / "runs.jsonl").read_bytes() == table
+    assert (tmp_path / "d" / "runs.jsonl").read_bytes() == table
 
 
 def test_report_summarises_the_finished_runs_of_an_unfinished_campaign(tmp_path: Path) -> None:

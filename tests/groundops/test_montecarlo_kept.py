@@ -40,7 +40,9 @@ def test_kept_campaign_rows_meet_the_landing_figures() -> None:
     assert meta["seed"] == 2026
     assert meta["campaign"] == json.loads(json.dumps(Campaign().as_dict()))
     idx = [r["index"] for r in rows]
-    assert idx == sorted(set(idx)) and 0 <= idx[0] and idx[-1] < RUNS
+    assert len(set(idx)) == len(idx) and 0 <= min(idx) and max(idx) < RUNS
+    if len(rows) == RUNS:       # the tool writes a finished table in index order
+        assert idx == list(range(RUNS))
     assert all(r["seed"] == [2026, r["index"]] for r in rows)
     assert len(rows) >= 200
     s = summarise(rows, Campaign.from_mapping(meta["campaign"]), meta["seed"])
@@ -55,12 +57,16 @@ def test_kept_campaign_rows_meet_the_landing_figures() -> None:
 
 
 def test_kept_campaign_runs_fly_again_bit_for_bit() -> None:
-    """Run 0 and the run that landed with the least propellant, flown again with this code as
-    the campaign flew them: every input and result equal to the kept row."""
+    """The first kept run and the runs nearest the bounds (least propellant left, hardest
+    vertical touchdown, farthest from the target), flown again with this code as the campaign
+    flew them: every input and result equal to the kept row."""
     _, rows = _kept()
-    driest = min((r for r in rows if r.get("prop_end_kg") is not None),
-                 key=lambda r: r["prop_end_kg"])["index"]
-    res = verify_runs(KEPT, sorted({rows[0]["index"], driest}))
+    landed = [r for r in rows if r.get("landed")]
+    picks = {min(r["index"] for r in rows),
+             min(landed, key=lambda r: r["prop_end_kg"])["index"],
+             max(landed, key=lambda r: r["v_vertical_mps"])["index"],
+             max(landed, key=lambda r: r["miss_m"])["index"]}
+    res = verify_runs(KEPT, sorted(picks))
     assert [r["differences"] for r in res] == [{} for _ in res], res
 
 
