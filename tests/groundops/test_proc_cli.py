@@ -214,7 +214,10 @@ def test_ctrl_c_holds_a_running_procedure_and_asks(procs: Path, tmp_path: Path):
     p = subprocess.Popen([*GROUNDOPS, "proc", "run", "ask", "--dir", str(procs), "--param",
                           "wait_s=30", "--speed", "10", "--archive", str(tmp_path / "a")],
                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)
+                         text=True,
+                         # As from a terminal: a test run in a background job inherits SIGINT
+                         # ignored, and Python then never raises KeyboardInterrupt.
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     assert p.stdin is not None and p.stdout is not None
     p.stdin.write("continue\ngo\n")
     p.stdin.flush()
