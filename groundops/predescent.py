@@ -181,14 +181,15 @@ def plan_design(thr_failed_mask: int = 0) -> PlanDesign:
 
 
 DEGRADED_EVIDENCE: dict[str, tuple[int, int, str]] = {
-    "outer": (200, 200, "the lightest vehicles land with the least propellant, at least "
-                        "0.7 kg"),
+    "outer": (1098, 1100, "the lightest vehicles land with the least propellant: 1 of 1000 "
+                          "with block 2 out ran dry before touchdown (1.3 m/s), and 1 touched "
+                          "down at 1.0 m/s"),
     "inner": (100, 100, "at least 2.5 kg of propellant left"),
 }
 """What the Monte Carlo of each degraded plan showed: ``(runs landed within the criteria, runs,
 what to expect)``, from the kept campaigns ``docs/montecarlo_rct/`` (RCT 0 and RCT 4 for an
-outer block, 100 runs each; RCT 8 for an inner pair; seed 2026, default dispersions). A test
-keeps these counts equal to the kept summaries."""
+outer block, 100 and 1000 runs; RCT 8 for an inner pair, 100; seed 2026, default dispersions).
+A test keeps these counts equal to the kept summaries."""
 
 
 def degraded_outlook(thr_failed_mask: int) -> str | None:
@@ -209,7 +210,7 @@ def degraded_outlook(thr_failed_mask: int) -> str | None:
     ok, n, expect = DEGRADED_EVIDENCE["outer" if outer else "inner"]
     what = "an outer RCT block out" if outer else "an inner RCT pair out"
     return (f"Monte Carlo of the degraded plan with {what}: {ok} of {n} dispersed runs met "
-            f"every landing criterion ({100.0 * ok / n:.0f} %); {expect}")
+            f"every landing criterion ({100.0 * ok / n:.1f} %); {expect}")
 
 
 @dataclass(frozen=True)

@@ -71,25 +71,29 @@ def test_kept_campaign_runs_fly_again_bit_for_bit() -> None:
 
 
 RCT_KEPT = KEPT.parent / "montecarlo_rct"
-"""Kept campaigns with one RCT failed off and declared before the descent (100 runs each)."""
+"""Kept campaigns with one RCT failed off and declared before the descent (RCT 0 and RCT 8:
+100 runs each; RCT 4: 1000)."""
 
 
-@pytest.mark.parametrize("name", ["rct0", "rct4", "rct8"])
-def test_kept_rct_failure_campaigns_hold_the_figures_the_docs_give(name: str) -> None:
-    """Each kept RCT-failure campaign is 100 runs of seed 2026 with that one RCT failed; its
-    kept summary is the summary of its rows (the figures in docs/montecarlo.md come from it);
-    every run met the criteria and landed with propellant left (before the degraded vertical
-    descent, four light vehicles of the RCT-4 campaign ran dry)."""
+@pytest.mark.parametrize("name,runs,failed", [("rct0", 100, []), ("rct4", 1000, [785, 833]),
+                                              ("rct8", 100, [])])
+def test_kept_rct_failure_campaigns_hold_the_figures_the_docs_give(name: str, runs: int,
+                                                                   failed: list[int]) -> None:
+    """Each kept RCT-failure campaign is ``runs`` runs of seed 2026 with that one RCT failed
+    (RCT 4, the case with the least margin, 1000); its kept summary is the summary of its rows
+    (the figures in docs/montecarlo.md come from it). Every run met the criteria and landed with
+    propellant left except the ones the docs name: of the 1000 RCT-4 runs, run 785 (the
+    lightest vehicle, dry before touchdown) and run 833 (1.00005 m/s vertical)."""
     folder = RCT_KEPT / name
     meta = json.loads((folder / "campaign.json").read_text())
     rows = [json.loads(x) for x in (folder / "runs.jsonl").read_text().splitlines() if x.strip()]
     assert meta["seed"] == 2026 and meta["campaign"]["rct_failed"] == [int(name[3:])]
-    assert sorted(r["index"] for r in rows) == list(range(100))
+    assert [r["index"] for r in rows] == list(range(runs))
     s = summarise(rows, Campaign.from_mapping(meta["campaign"]), meta["seed"])
     kept = json.loads((folder / "summary.json").read_text())
     assert {key: kept[key] for key in s} == json.loads(json.dumps(s))
-    assert s["failed_runs"] == [] and s["success"] == 100
-    assert min(r["prop_end_kg"] for r in rows) > 0.5
+    assert s["failed_runs"] == failed and s["success"] == runs - len(failed)
+    assert all(r["prop_end_kg"] > 0.0 for r in rows if r["index"] not in failed)
 
 
 def test_kept_outer_block_failure_campaign_flies_again_bit_for_bit() -> None:
@@ -105,8 +109,8 @@ def test_kept_outer_block_failure_campaign_flies_again_bit_for_bit() -> None:
 def test_the_go_no_go_evidence_of_the_degraded_plans_is_the_kept_campaigns() -> None:
     """``pre_descent`` shows the flight director, at the uplink go/no-go, what the Monte Carlo
     of the degraded plan showed (``groundops.predescent.DEGRADED_EVIDENCE``); those counts are
-    the kept campaigns' (outer block: RCT 0 and RCT 4; inner pair: RCT 8), and the inner pair's
-    stated propellant floor holds in its rows."""
+    the kept campaigns' (outer block: RCT 0 and RCT 4; inner pair: RCT 8), the outer block's
+    dry run is stated, and the inner pair's stated propellant floor holds in its rows."""
     from groundops.predescent import DEGRADED_EVIDENCE, degraded_outlook
 
     def kept(name: str) -> dict:
@@ -115,9 +119,9 @@ def test_the_go_no_go_evidence_of_the_degraded_plans_is_the_kept_campaigns() -> 
     outer = [kept("rct0"), kept("rct4")]
     assert DEGRADED_EVIDENCE["outer"][:2] == (sum(s["success"] for s in outer),
                                              sum(s["runs"] for s in outer))
-    assert min(s["statistics"]["prop_end_kg"]["min"] for s in outer) >= 0.7
+    assert "1 of 1000" in DEGRADED_EVIDENCE["outer"][2]     # the dry run, stated at the go/no-go
     inner = kept("rct8")
     assert DEGRADED_EVIDENCE["inner"][:2] == (inner["success"], inner["runs"])
     assert inner["statistics"]["prop_end_kg"]["min"] >= 2.5
-    assert "200 of 200" in degraded_outlook(1 << 4) and "100 of 100" in degraded_outlook(1 << 9)
+    assert "1098 of 1100" in degraded_outlook(1 << 4) and "100 of 100" in degraded_outlook(1 << 9)
     assert degraded_outlook(0) is None
