@@ -232,8 +232,9 @@ class DescentConfig:
             m/s, linear in clearance.
         vertical_sink_degraded_mps: ... with a declared RCT failure that removes thrust, m/s
             ((1.5, 0.25): the vertical descent takes ≈ 14 s instead of ≈ 20-26 s; it burns
-            ≈ 0.13 kg/s, and with an outer block out 4 of 100 Monte Carlo runs ran dry in it,
-            docs/montecarlo.md; the end speed at the cut-off is the nominal one).
+            ≈ 0.13 kg/s: with the nominal sink, 4 of 100 Monte Carlo runs with an outer block
+            out ran dry in it; with this one, 1 of 1000, docs/montecarlo.md; the end speed at
+            the cut-off is the nominal one).
         me_cutoff_m: Main-engine cut-off clearance, m.
         me_cutoff_degraded_m: ... with a declared RCT failure that removes thrust, m (0.6 m:
             the engine throat ≈ 1.35 m and its exit ≈ 1.1 m above the ground, above the

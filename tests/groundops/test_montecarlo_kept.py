@@ -21,9 +21,9 @@ KEPT = Path(__file__).resolve().parents[2] / "docs" / "montecarlo_5000"
 RUNS = 5000
 
 
-def _kept() -> tuple[dict, list[dict]]:
-    meta = json.loads((KEPT / "campaign.json").read_text())
-    rows = [json.loads(x) for x in (KEPT / "runs.jsonl").read_text().splitlines() if x.strip()]
+def _kept(folder: Path = KEPT) -> tuple[dict, list[dict]]:
+    meta = json.loads((folder / "campaign.json").read_text())
+    rows = [json.loads(x) for x in (folder / "runs.jsonl").read_text().splitlines() if x.strip()]
     return meta, rows
 
 
@@ -85,8 +85,7 @@ def test_kept_rct_failure_campaigns_hold_the_figures_the_docs_give(name: str, ru
     propellant left except the ones the docs name: of the 1000 RCT-4 runs, run 785 (the
     lightest vehicle, dry before touchdown) and run 833 (1.00005 m/s vertical)."""
     folder = RCT_KEPT / name
-    meta = json.loads((folder / "campaign.json").read_text())
-    rows = [json.loads(x) for x in (folder / "runs.jsonl").read_text().splitlines() if x.strip()]
+    meta, rows = _kept(folder)
     assert meta["seed"] == 2026 and meta["campaign"]["rct_failed"] == [int(name[3:])]
     assert [r["index"] for r in rows] == list(range(runs))
     s = summarise(rows, Campaign.from_mapping(meta["campaign"]), meta["seed"])
@@ -100,7 +99,7 @@ def test_kept_outer_block_failure_campaign_flies_again_bit_for_bit() -> None:
     """The driest run of the RCT-4 campaign (an outer block out; the campaign whose light
     vehicles ran dry before the degraded vertical descent), flown again with this code."""
     folder = RCT_KEPT / "rct4"
-    rows = [json.loads(x) for x in (folder / "runs.jsonl").read_text().splitlines() if x.strip()]
+    _, rows = _kept(folder)
     driest = min(rows, key=lambda r: r["prop_end_kg"])["index"]
     res = verify_runs(folder, [driest])
     assert res[0]["differences"] == {}, res
